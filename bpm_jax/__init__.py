@@ -1,0 +1,32 @@
+"""bpm_jax: a JAX-accelerated, differentiable borehole propagation model.
+
+Model D of the seed thesis (3D, push-the-bit RSS, non-ideal stabilizers with
+Signorini contact in a circular hole), in scaled variables.
+"""
+
+from ._actuation import RssSchedule as RssSchedule
+from ._actuation import per_step_forces as per_step_forces
+from ._actuation import rss_constant as rss_constant
+from ._actuation import rss_piecewise as rss_piecewise
+from ._actuation import rss_step as rss_step
+from ._bha import BhaResponse as BhaResponse
+from ._bha import bha_statics as bha_statics
+from ._bha import contact_compliance as contact_compliance
+from ._bha import green as green
+from ._bit import bit_rate as bit_rate
+from ._bit import hole_direction as hole_direction
+from ._bit import rotate as rotate
+from ._contact import contact_residual as contact_residual
+from ._contact import single_contact as single_contact
+from ._contact import solve_contact as solve_contact
+from ._params import Params as Params
+from ._rollout import DEFAULT_STEPS_PER_UNIT as DEFAULT_STEPS_PER_UNIT
+from ._rollout import Trajectory as Trajectory
+from ._rollout import simulate as simulate
+from ._step import State as State
+from ._step import StepOutput as StepOutput
+from ._step import init_state as init_state
+from ._step import observe as observe
+from ._step import step as step
+
+__version__ = "0.1.0"

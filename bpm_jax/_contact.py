@@ -1,0 +1,239 @@
+"""Unilateral (Signorini) contact of non-ideal stabilizers in a circular hole.
+
+Each non-ideal stabilizer ``i`` sits at offset ``δ_i`` from the hole centre,
+
+``δ = q + C F``,   ``|δ_i| ≤ R_i``,   ``F_i = −Λ_i δ_i/|δ_i|``,   ``Λ_i ≥ 0``,
+``Λ_i (R_i − |δ_i|) = 0``,
+
+with ``q`` the offsets the BHA would have without wall forces and ``C`` a
+compliance acting on stacked 2-vectors (blocks ``C[i, j]`` of shape (2, 2)). For
+the plain BHA, ``C = C_s ⊗ I`` is symmetric positive definite (Maxwell–Betti) and
+the solution is the unique minimiser of the strictly convex
+
+``½ Fᵀ C F + qᵀ F + Σ_i R_i |F_i|``
+
+(the projection of ``q`` onto the product of discs in the ``C⁻¹`` metric). The
+implicit integrator adds to ``C`` a small rotation-equivariant term (each block of
+the form ``a I + b J``), which keeps it positive definite for |flip| < π/2.
+
+**Solver.** Block Gauss–Seidel proximal fixed point: for each stabilizer in turn,
+``F_i ← prox(F_i − r_i δ_i)`` with the exact block step ``r_i = C[i, i]⁻¹``. Each
+block update is then the closed-form single-stabilizer solution, so for one
+non-ideal stabilizer one sweep is exact; for several it is exact block coordinate
+descent on the convex objective above, which converges (linearly). A fixed number
+of sweeps is followed by semismooth Newton polishing on the detected active set
+(each accepted only if it lowers the residual) and a final sweep. Iteration counts
+are static; the KKT residual is returned so non-convergence is visible.
+
+**Derivatives.** `solve_contact` is a `jax.custom_jvp`: the tangent is the implicit
+function theorem applied to the KKT conditions on the active set (a dense solve of
+size 2(n−1)), never a derivative of the iterations. On the wall the tangent slides
+along it (the wall curvature adds a tangential stiffness ``R_i/|F_i|``); a free
+stabilizer has zero force tangent. At a contact switch (zero force on the wall
+exactly) the derivative is one-sided: the free branch is returned.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+__all__ = ["solve_contact", "contact_residual", "single_contact", "isotropic_compliance"]
+
+
+def isotropic_compliance(C):
+    """Blocks ``C[i, j] · I₂`` of shape ``(m, m, 2, 2)`` from a scalar ``(m, m)`` compliance."""
+    C = jnp.asarray(C)
+    return C[:, :, None, None] * jnp.eye(2, dtype=C.dtype)
+
+
+def _sq(v):
+    return jnp.sum(v * v, axis=-1)
+
+
+def _safe_norm(v):
+    sq = _sq(v)
+    pos = sq > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
+
+
+def _complex_parts(block):
+    # block acts as a + b J (J = rotation by +90°)
+    a = 0.5 * (block[..., 0, 0] + block[..., 1, 1])
+    b = 0.5 * (block[..., 1, 0] - block[..., 0, 1])
+    return a, b
+
+
+def single_contact(q, block, R):
+    """Closed-form solution for one stabilizer: ``δ = q + c F`` with ``c = a + bJ``, ``a > 0``.
+
+    Free (``F = 0``) when ``|q| ≤ R``; otherwise ``δ = R e`` on the wall and
+    ``F = −Λ e`` with ``|R + cΛ| = |q|``, i.e.
+    ``Λ = d / (aR + sqrt(a²R² + |c|² d))``, ``d = |q|² − R²``, ``e = q/(R + cΛ)``.
+    """
+    a, b = _complex_parts(block)
+    q2 = q[..., 0]
+    q3 = q[..., 1]
+    d = q2 * q2 + q3 * q3 - R * R
+    on = d > 0
+    d_safe = jnp.where(on, d, 1.0)
+    c2 = a * a + b * b
+    root = jnp.sqrt(a * a * R * R + c2 * d_safe)
+    lam = d_safe / (a * R + root)
+    wr = R + a * lam
+    wi = b * lam
+    w2 = wr * wr + wi * wi
+    e2 = (q2 * wr + q3 * wi) / w2
+    e3 = (q3 * wr - q2 * wi) / w2
+    F = -lam[..., None] * jnp.stack([e2, e3], axis=-1)
+    return jnp.where(on[..., None], F, 0.0)
+
+
+def _matvec(Cb, F):
+    return jnp.einsum("ijab,jb->ia", Cb, F)
+
+
+def contact_residual(q, Cb, R, F):
+    """KKT residual per stabilizer, in scaled length units.
+
+    ``max(penetration, |δ_i + R_i F_i/|F_i||)``: zero iff ``F`` solves the contact
+    problem. Not differentiated.
+    """
+    q, Cb, R, F = (jax.lax.stop_gradient(x) for x in (q, Cb, R, F))
+    delta = q + _matvec(Cb, F)
+    pen = jnp.maximum(_safe_norm(delta) - R, 0.0)
+    nF = _safe_norm(F)
+    n = jnp.where((nF > 0)[:, None], F / jnp.where(nF > 0, nF, 1.0)[:, None], 0.0)
+    wall = jnp.where(nF > 0, _safe_norm(delta + R[:, None] * n), 0.0)
+    return jnp.maximum(pen, wall)
+
+
+def _gs_sweep(q, Cb, R, F):
+    m = q.shape[0]
+    for i in range(m):
+        q_eff = q[i] + jnp.einsum("jab,jb->a", Cb[i], F) - Cb[i, i] @ F[i]
+        F = F.at[i].set(single_contact(q_eff, Cb[i, i], R[i]))
+    return F
+
+
+def _active_system(F, Cb, R):
+    """Scaled KKT Jacobian on the active set, shared by Newton polishing and the JVP.
+
+    Active rows (force on the wall, or ideal ``R = 0``) read
+    ``N_i (C Ḟ)_i + (1 − a_i) P_i Ḟ_i``, with ``n_i = F_i/|F_i|``, ``P_i = I − n nᵀ``,
+    ``a_i = |F_i|/(|F_i| + R_i)`` and ``N_i = n nᵀ + a_i P_i``; inactive rows are
+    ``Ḟ_i``. This is ``N (C + diag(R/|F| P))`` with the wall-curvature term kept
+    finite as ``|F| → 0``.
+    """
+    m = F.shape[0]
+    nF = _safe_norm(F)
+    has = nF > 0
+    n = jnp.where(has[:, None], F / jnp.where(has, nF, 1.0)[:, None], 0.0)
+    active = has | (R == 0)
+    a = jnp.where(R > 0, nF / jnp.where(R > 0, nF + R, 1.0), 1.0)
+    eye = jnp.eye(2, dtype=F.dtype)
+    nn = n[:, :, None] * n[:, None, :]
+    P = eye - nn
+    N = nn + a[:, None, None] * P
+    rows = jnp.einsum("iab,ijbc->ijac", N, Cb)
+    diag_extra = (1.0 - a)[:, None, None] * P
+    idx = jnp.arange(m)
+    rows = rows.at[idx, idx].add(diag_extra)
+    ident = jnp.zeros_like(rows).at[idx, idx].set(eye)
+    rows = jnp.where(active[:, None, None, None], rows, ident)
+    J = rows.transpose(0, 2, 1, 3).reshape(2 * m, 2 * m)
+    return J, N, n, active
+
+
+def _solve_small(J, b):
+    if J.shape[0] == 2:
+        det = J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]
+        x0 = (J[1, 1] * b[0] - J[0, 1] * b[1]) / det
+        x1 = (J[0, 0] * b[1] - J[1, 0] * b[0]) / det
+        return jnp.stack([x0, x1])
+    return jnp.linalg.solve(J, b)
+
+
+def _newton(q, Cb, R, F):
+    m = F.shape[0]
+    J, N, n, active = _active_system(F, Cb, R)
+    delta = q + _matvec(Cb, F)
+    r = delta + R[:, None] * n
+    rhs = -jnp.einsum("iab,ib->ia", N, r)
+    rhs = jnp.where(active[:, None], rhs, 0.0)
+    dF = _solve_small(J, rhs.reshape(2 * m)).reshape(m, 2)
+    dF = jnp.where(active[:, None], dF, 0.0)
+    best = F
+    best_res = jnp.max(contact_residual(q, Cb, R, F))
+    # damped candidates: Newton is only locally convergent on the disc constraints
+    for t in (0.25, 0.5, 1.0):
+        cand = F + t * dF
+        # keep each wall force pointing the same way
+        ok = jnp.all(jnp.where(active, jnp.sum(cand * F, axis=-1) >= 0, True))
+        ok &= jnp.all(jnp.isfinite(cand))
+        res = jnp.max(contact_residual(q, Cb, R, cand))
+        take = ok & (res < best_res)
+        best = jnp.where(take, cand, best)
+        best_res = jnp.where(take, res, best_res)
+    return best
+
+
+def _iterate(q, Cb, R, F, sweeps, polish):
+    m = q.shape[0]
+    if m == 0:
+        return F
+    if m == 1:
+        # one exact block step solves the single-stabilizer problem
+        return _gs_sweep(q, Cb, R, jnp.zeros_like(F))
+    for _ in range(sweeps):
+        F = _gs_sweep(q, Cb, R, F)
+    for _ in range(polish):
+        F = _newton(q, Cb, R, F)
+        F = _gs_sweep(q, Cb, R, F)
+    return F
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(4, 5))
+def _solve(q, Cb, R, F_init, sweeps, polish):
+    return _iterate(q, Cb, R, F_init, sweeps, polish)
+
+
+@_solve.defjvp
+def _solve_jvp(sweeps, polish, primals, tangents):
+    q, Cb, R, F_init = primals
+    dq, dCb, dR, _ = tangents
+    F = _solve(q, Cb, R, F_init, sweeps, polish)
+    m = F.shape[0]
+    if m == 0:
+        return F, jnp.zeros_like(F)
+    J, N, n, active = _active_system(F, Cb, R)
+    rhs = dq + _matvec(dCb, F) + dR[:, None] * n
+    rhs = -jnp.einsum("iab,ib->ia", N, rhs)
+    rhs = jnp.where(active[:, None], rhs, 0.0)
+    dF = _solve_small(J, rhs.reshape(2 * m)).reshape(m, 2)
+    return F, dF
+
+
+def solve_contact(q, compliance, clearance, init=None, *, sweeps: int = 2, polish: int = 6):
+    """Wall forces on the non-ideal stabilizers.
+
+    **Arguments:**
+
+    - `q`: ``(m, 2)`` stabilizer offsets from the hole centre without wall forces.
+    - `compliance`: ``(m, m)`` scalar compliance (isotropic) or ``(m, m, 2, 2)`` blocks.
+    - `clearance`: ``(m,)`` radial clearances ``R_i ≥ 0``.
+    - `init`: optional ``(m, 2)`` warm start (no derivative flows through it).
+    - `sweeps`, `polish`: static iteration counts (ignored for ``m = 1``, solved exactly).
+
+    **Returns:** ``F`` of shape ``(m, 2)``. Check `contact_residual` for convergence.
+    """
+    q = jnp.asarray(q)
+    m = q.shape[0]
+    Cb = jnp.asarray(compliance, dtype=q.dtype)
+    if Cb.ndim == 2:
+        Cb = isotropic_compliance(Cb)
+    R = jnp.broadcast_to(jnp.asarray(clearance, dtype=q.dtype), (m,))
+    F0 = jnp.zeros_like(q) if init is None else jnp.asarray(init, dtype=q.dtype)
+    return _solve(q, Cb, R, F0, int(sweeps), int(polish))

@@ -1,0 +1,186 @@
+"""Scaled model parameters of the borehole propagation model (model D).
+
+Lengths are scaled by the bit-to-first-stabilizer distance ``ℓ1``, forces by
+``F* = 3 EI / ℓ1²`` and moments by ``M* = F* ℓ1`` (seed, §2.4.3).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["Params"]
+
+
+def _is_concrete(x: Any) -> bool:
+    """True for values whose numbers can be inspected before tracing."""
+    if isinstance(x, jax.core.Tracer):
+        return False
+    return isinstance(x, (int, float, np.ndarray, np.generic, jax.Array, list, tuple))
+
+
+def _as_leaf(x: Any) -> Any:
+    # Python numbers, lists and NumPy arrays become JAX arrays of the default
+    # float dtype; tracers and foreign objects (pytree sentinels) pass through.
+    if isinstance(x, (bool,)):
+        raise ValueError("boolean given where a number was expected")
+    if isinstance(x, (int, float, list, tuple, np.ndarray, np.generic)):
+        return jnp.asarray(x, dtype=jnp.result_type(float))
+    return x
+
+
+def _values(x: Any) -> np.ndarray | None:
+    if not _is_concrete(x):
+        return None
+    try:
+        return np.asarray(x, dtype=float)
+    except (TypeError, ValueError):
+        return None
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Params:
+    """Scaled parameters of a BHA with ``n`` stabilizers (``n - 1`` non-ideal).
+
+    **Arguments:**
+
+    - `segments`: static tuple ``(λ_(1), …, λ_(n))`` of segment lengths; segment 1
+      runs from the bit to stabilizer 1, segment ``k`` from stabilizer ``k-1`` to
+      ``k``. ``λ_(1) = 1`` by the scaling. They fix the delay indices, so they are
+      static (changing them recompiles).
+    - `rss_position`: Δ, distance of the RSS pads from the bit, in (0, 1).
+    - `eta_pi`: ηΠ > 0, lateral steering resistance times scaled weight on bit.
+    - `epsilon`: ε = χ/η > 0, angular over lateral steering resistance (Πχ = ε·ηΠ).
+    - `walk`: bit walk angle ϖ in radians, |ϖ| < π/2 (positive walks right).
+    - `flip`: bit flip angle ς in radians, |ς| < π/2.
+    - `weight`: scaled distributed weight w̃ = w ℓ1 / F* ≥ 0.
+    - `clearance`: scaled radial clearance R̃* ≥ 0 of the non-ideal stabilizers
+      1..n-1: a scalar (same for all) or one value per stabilizer; ``()`` when
+      ``n = 1``. ``0`` makes a stabilizer ideal.
+
+    Every argument except `segments` is an array leaf, so `Params` can be built
+    inside `jax.jit`, `jax.vmap` and `jax.grad`. Construction validates concrete
+    values and raises `ValueError`; traced values are let through unchecked.
+    """
+
+    segments: tuple[float, ...] = dataclasses.field(metadata=dict(static=True))
+    rss_position: Any = 1.0 / 6.0
+    eta_pi: Any = 0.5
+    epsilon: Any = 0.1
+    walk: Any = 0.0
+    flip: Any = 0.0
+    weight: Any = 0.0
+    clearance: Any = ()
+
+    def __post_init__(self):
+        segs = self.segments
+        if not isinstance(segs, tuple):
+            try:
+                segs = tuple(float(s) for s in segs)
+            except TypeError as e:
+                raise ValueError("segments must be a tuple of floats (λ_(1), …, λ_(n))") from e
+            object.__setattr__(self, "segments", segs)
+        if len(segs) < 1:
+            raise ValueError("segments must have at least one entry (n ≥ 1)")
+        for k, s in enumerate(segs, start=1):
+            if not (isinstance(s, (int, float)) and math.isfinite(s) and s > 0):
+                raise ValueError(f"segment λ_({k}) = {s!r} must be a finite number > 0")
+        if abs(segs[0] - 1.0) > 1e-12:
+            raise ValueError(
+                f"λ_(1) = {segs[0]!r}, but the scaling makes λ_(1) = 1 exactly: divide all "
+                "segment lengths by the bit-to-first-stabilizer distance"
+            )
+        object.__setattr__(self, "segments", tuple(float(s) for s in segs))
+        for name in ("rss_position", "eta_pi", "epsilon", "walk", "flip", "weight", "clearance"):
+            object.__setattr__(self, name, _as_leaf(getattr(self, name)))
+        self._check()
+
+    # -- validation of concrete values -------------------------------------------------
+    def _check(self) -> None:
+        m = len(self.segments) - 1
+
+        def scalar(name):
+            v = _values(getattr(self, name))
+            if v is None:
+                return None
+            if v.ndim != 0:
+                raise ValueError(f"{name} must be a scalar, got shape {v.shape}")
+            if not np.isfinite(v):
+                raise ValueError(f"{name} = {float(v)!r} is not finite")
+            return float(v)
+
+        d = scalar("rss_position")
+        if d is not None and not (0.0 < d < 1.0):
+            raise ValueError(
+                f"rss_position Δ = {d!r} must lie strictly between 0 (bit) and 1 (first stabilizer)"
+            )
+        for name, sym in (("eta_pi", "ηΠ"), ("epsilon", "ε")):
+            v = scalar(name)
+            if v is not None and not v > 0:
+                raise ValueError(f"{name} {sym} = {v!r} must be > 0")
+        for name in ("walk", "flip"):
+            v = scalar(name)
+            if v is not None and not abs(v) < math.pi / 2:
+                raise ValueError(f"{name} = {v!r} rad must satisfy |{name}| < π/2 (angles are in radians)")
+        w = scalar("weight")
+        if w is not None and w < 0:
+            raise ValueError(f"weight w̃ = {w!r} must be ≥ 0")
+        c = _values(self.clearance)
+        if c is not None:
+            if m == 0:
+                if c.size != 0:
+                    raise ValueError(
+                        "a BHA with a single (ideal) stabilizer has no non-ideal stabilizers: "
+                        "pass clearance=()"
+                    )
+            else:
+                if c.ndim == 0 or c.shape == (m,):
+                    pass
+                else:
+                    raise ValueError(
+                        f"clearance must be a scalar or have one value per non-ideal stabilizer "
+                        f"(n - 1 = {m}), got shape {c.shape}"
+                    )
+                if not np.all(np.isfinite(c)):
+                    raise ValueError("clearance contains a non-finite value")
+                if np.any(c < 0):
+                    raise ValueError(f"clearance R̃* must be ≥ 0, got {c.tolist()}")
+
+    # -- derived, static geometry ------------------------------------------------------
+    @property
+    def n_stabilizers(self) -> int:
+        """Number of stabilizers ``n`` (the last one is ideal)."""
+        return len(self.segments)
+
+    @property
+    def n_nonideal(self) -> int:
+        """Number of non-ideal stabilizers ``n - 1``."""
+        return len(self.segments) - 1
+
+    @property
+    def stabilizer_positions(self) -> tuple[float, ...]:
+        """Scaled stabilizer positions ``s̃_i = Σ_{k≤i} λ_(k)`` measured from the bit."""
+        return tuple(float(x) for x in np.cumsum(self.segments))
+
+    @property
+    def bha_length(self) -> float:
+        """Scaled BHA length ``λ = Σ λ_(k)``."""
+        return float(sum(self.segments))
+
+    def clearances(self) -> jax.Array:
+        """Clearance per non-ideal stabilizer, shape ``(n - 1,)``."""
+        m = self.n_nonideal
+        c = jnp.asarray(self.clearance)
+        if m == 0:
+            return jnp.zeros((0,), dtype=jnp.result_type(float))
+        return jnp.broadcast_to(c, (m,))
+
+    def replace(self, **changes) -> "Params":
+        """Copy with some fields changed (validated like the constructor)."""
+        return dataclasses.replace(self, **changes)

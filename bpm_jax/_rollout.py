@@ -1,0 +1,169 @@
+"""Rollout of the stepper with `jax.lax.scan`."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._actuation import RssSchedule, per_step_forces
+from ._params import Params, _values
+from ._step import StepOutput, _model, _step, init_state, make_grid
+
+__all__ = ["Trajectory", "simulate", "DEFAULT_STEPS_PER_UNIT"]
+
+#: Default grid: 50 steps per unit length ℓ1 (h = 0.02).
+DEFAULT_STEPS_PER_UNIT = 50
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Trajectory:
+    """Simulated hole, sampled at the ``T = N + 1`` grid points ``ξ_j = j h``.
+
+    Angles are in radians; plane 2 is inclination, plane 3 the azimuthal arc
+    (azimuth change times sin of inclination). Values at a grid point where the
+    RSS force changes use the new force (right limits).
+
+    - `xi`: ``(T,)`` scaled borehole length ξ = L/ℓ1.
+    - `hole_inclination`, `hole_azimuth_arc`: ``(T,)`` hole direction at the bit Θ0.
+    - `bit_inclination`, `bit_azimuth_arc`: ``(T,)`` bit axis direction θ0.
+    - `bit_tilt`: ``(T, 2)`` ψ = θ0 − Θ0 (both planes).
+    - `contact_force`: ``(T, n-1, 2)`` wall force on each non-ideal stabilizer.
+    - `stabilizer_offset`: ``(T, n-1, 2)`` stabilizer offset δ from the hole centre.
+    - `chord_inclination`: ``(T, n, 2)`` chord mean directions ⟨Θ⟩_(k).
+    - `bit_force`, `bit_moment`, `ideal_force`: ``(T, 2)`` BHA statics outputs.
+    - `rss_force`: ``(T, 2)`` applied RSS force.
+    - `ncp_residual`: ``(T,)`` largest contact KKT residual of the step (scaled length).
+    """
+
+    xi: Any
+    hole_inclination: Any
+    hole_azimuth_arc: Any
+    bit_inclination: Any
+    bit_azimuth_arc: Any
+    bit_tilt: Any
+    contact_force: Any
+    stabilizer_offset: Any
+    chord_inclination: Any
+    bit_force: Any
+    bit_moment: Any
+    ideal_force: Any
+    rss_force: Any
+    ncp_residual: Any
+
+    @property
+    def hole_direction(self):
+        """``(T, 2)`` Θ0 in both planes."""
+        return jnp.stack([self.hole_inclination, self.hole_azimuth_arc], axis=-1)
+
+    @property
+    def bit_direction(self):
+        """``(T, 2)`` θ0 in both planes."""
+        return jnp.stack([self.bit_inclination, self.bit_azimuth_arc], axis=-1)
+
+
+def _n_steps(length, steps_per_unit) -> int:
+    if isinstance(length, jax.core.Tracer):
+        raise ValueError("length must be a static Python number (it fixes the number of steps)")
+    length = float(length)
+    if not (math.isfinite(length) and length > 0):
+        raise ValueError(f"length must be a finite number > 0, got {length!r}")
+    n = length * steps_per_unit
+    N = int(round(n))
+    if abs(n - N) > 1e-6 * max(1.0, n) or N < 1:
+        raise ValueError(
+            f"length = {length!r} is not a whole number of steps of h = 1/{steps_per_unit}"
+        )
+    return N
+
+
+def simulate(
+    params: Params,
+    rss,
+    length: float,
+    steps_per_unit: int = DEFAULT_STEPS_PER_UNIT,
+    *,
+    initial_inclination=0.0,
+    initial_bit_inclination=None,
+    ncp_sweeps: int = 2,
+    ncp_polish: int = 6,
+) -> Trajectory:
+    """Simulate the hole drilled from ξ = 0 to ξ = `length`.
+
+    **Arguments:**
+
+    - `params`: scaled `Params`.
+    - `rss`: an `RssSchedule` (`rss_step`, `rss_piecewise`, `rss_constant`), a
+      constant force ``(2,)``, or per-step forces ``(N, 2)`` with ``N = length ·
+      steps_per_unit`` (force ``j`` held on ``[ξ_j, ξ_{j+1})``).
+    - `length`: static scaled hole length to drill.
+    - `steps_per_unit`: static grid density; every stabilizer position must be a
+      whole number of steps. Default 50 (h = 0.02): stable for every ηΠ·ε ≥ 10⁻³
+      (the scheme is L-stable in the stiff bit relaxation) and third-order accurate
+      on smooth stretches.
+    - `initial_inclination`: hole direction for ξ ≤ 0 (straight hole), radians,
+      scalar (plane 2) or (plane 2, plane 3). Default: vertical.
+    - `initial_bit_inclination`: bit direction at ξ = 0 (default: along the hole).
+    - `ncp_sweeps`, `ncp_polish`: static contact-solver iteration counts (used for
+      two or more non-ideal stabilizers; one is solved in closed form).
+
+    **Returns:** a `Trajectory` with ``N + 1`` samples. Works under `jax.jit`
+    (mark `length`, `steps_per_unit` static) and `jax.vmap` over any `Params`
+    leaf and over the forces.
+    """
+    if not isinstance(params, Params):
+        raise ValueError(f"params must be a bpm_jax.Params, got {type(params).__name__}")
+    grid = make_grid(params.segments, steps_per_unit, ncp_sweeps, ncp_polish)
+    N = _n_steps(length, grid.steps_per_unit)
+    dtype = jnp.result_type(params.eta_pi, params.rss_position, float)
+    if not isinstance(rss, RssSchedule):
+        v = _values(rss)
+        if v is not None and not np.all(np.isfinite(v)):
+            raise ValueError("rss forces contain a non-finite value")
+    init = (initial_inclination, initial_bit_inclination)
+    return _simulate(params, rss, init, grid, N, dtype)
+
+
+@functools.partial(jax.jit, static_argnums=(3, 4, 5))
+def _simulate(params, rss, init, grid, N, dtype):
+    forces = per_step_forces(rss, N, grid.h, dtype)
+    state = init_state(params, grid.steps_per_unit, init[0], init[1],
+                       ncp_sweeps=grid.ncp_sweeps, ncp_polish=grid.ncp_polish, dtype=dtype)
+    model = _model(params, grid, dtype)
+
+    def body(st, f):
+        return _step(params, model, st, f)
+
+    final, outs = jax.lax.scan(body, state, forces)
+    last = _step(params, model, final, forces[-1])[1]
+    outs = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]], axis=0), outs, last)
+    f_all = jnp.concatenate([forces, forces[-1:]], axis=0)
+    return _trajectory(outs, f_all, grid.h, N, dtype)
+
+
+def _trajectory(outs: StepOutput, forces, h, N, dtype) -> Trajectory:
+    xi = jnp.arange(N + 1, dtype=dtype) * h
+    Theta = outs.hole_direction
+    theta = outs.bit_direction
+    return Trajectory(
+        xi=xi,
+        hole_inclination=Theta[:, 0],
+        hole_azimuth_arc=Theta[:, 1],
+        bit_inclination=theta[:, 0],
+        bit_azimuth_arc=theta[:, 1],
+        bit_tilt=theta - Theta,
+        contact_force=outs.contact_force,
+        stabilizer_offset=outs.stabilizer_offset,
+        chord_inclination=outs.chords,
+        bit_force=outs.bit_force,
+        bit_moment=outs.bit_moment,
+        ideal_force=outs.ideal_force,
+        rss_force=forces,
+        ncp_residual=outs.ncp_residual,
+    )

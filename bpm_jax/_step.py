@@ -1,0 +1,312 @@
+"""One grid step of the borehole propagation model (model D).
+
+**Within a step** the unknowns are ``x = (θ0, y)``: the bit direction and the
+integral ``y = ∫_{ξ_n}^{ξ} Θ0`` of the hole direction since the step start. For a
+fixed contact force and gravity factor the model is affine in ``x``:
+
+``x' = A x + B F_c + a_σ σ + e(ξ)``,  ``δ = Q x + C F_c + q_σ σ + q0(ξ)``,
+
+where ``e`` and ``q0`` carry the delayed hole shape (exact chord means from the
+ring buffer) and the RSS force, ``σ = sin⟨Θ⟩_(1)`` the gravity factor, and
+``F_c`` solves the contact problem for ``δ``. The bit-orientation relaxation (rate
+≈ 1/(ηΠε)) is stiff, so every stage of the L-stable ESDIRK3 method is solved
+implicitly and exactly: eliminating ``x`` leaves a contact problem with the
+compliance ``C + hγ Q (I − hγA)⁻¹ B`` (the bit then acts as a spring at the
+bit), solved by the same NCP solver. Gravity enters through ``σ``, predicted and
+corrected once per stage (its coupling is weak, ∝ h w̃/ηΠ).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import _integrator as rk
+from ._bha import bha_statics, contact_compliance
+from ._bit import bit_rate, hole_direction
+from ._contact import contact_residual, isotropic_compliance, solve_contact
+from ._delay import constant_history, read_rows, write_row
+from ._params import Params
+
+__all__ = ["State", "StepOutput", "Grid", "init_state", "step", "make_grid"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Grid:
+    """Static discretisation: step ``h = 1/steps_per_unit`` and delays in steps."""
+
+    segments: tuple[float, ...]
+    steps_per_unit: int
+    ncp_sweeps: int = 2
+    ncp_polish: int = 6
+
+    @property
+    def h(self) -> float:
+        return 1.0 / self.steps_per_unit
+
+    @property
+    def delays(self) -> tuple[int, ...]:
+        """Stabilizer positions ``s̃_k`` in steps, k = 1..n."""
+        return tuple(int(round(s * self.steps_per_unit)) for s in np.cumsum(self.segments))
+
+    @property
+    def buffer_length(self) -> int:
+        return self.delays[-1]
+
+
+def make_grid(segments, steps_per_unit, ncp_sweeps=2, ncp_polish=6) -> Grid:
+    """Validated `Grid`: every stabilizer position must be a whole number of steps."""
+    if isinstance(steps_per_unit, bool) or not isinstance(steps_per_unit, (int, np.integer)):
+        if isinstance(steps_per_unit, float) and steps_per_unit.is_integer():
+            steps_per_unit = int(steps_per_unit)
+        else:
+            raise ValueError(f"steps_per_unit must be a positive integer, got {steps_per_unit!r}")
+    steps_per_unit = int(steps_per_unit)
+    if steps_per_unit < 1:
+        raise ValueError(f"steps_per_unit must be ≥ 1, got {steps_per_unit}")
+    pos = np.cumsum(np.asarray(segments, dtype=float))
+    bad = [(k + 1, p) for k, p in enumerate(pos) if abs(p * steps_per_unit - round(p * steps_per_unit)) > 1e-9]
+    if bad:
+        good = [q for q in range(1, 2001) if all(abs(p * q - round(p * q)) <= 1e-9 for p in pos)]
+        hint = (
+            f"steps_per_unit values that work include {good[:6]}"
+            if good
+            else "no steps_per_unit up to 2000 works: round the segment lengths"
+        )
+        k, p = bad[0]
+        raise ValueError(
+            f"stabilizer {k} at s̃ = {p!r} is not a whole number of steps for "
+            f"steps_per_unit = {steps_per_unit} (h = 1/{steps_per_unit}); {hint}"
+        )
+    if int(round(pos[0] * steps_per_unit)) < 1:
+        raise ValueError("steps_per_unit too small: the first stabilizer must be at least one step behind the bit")
+    for name, v in (("ncp_sweeps", ncp_sweeps), ("ncp_polish", ncp_polish)):
+        if not isinstance(v, (int, np.integer)) or v < 0:
+            raise ValueError(f"{name} must be a non-negative integer, got {v!r}")
+    return Grid(tuple(float(s) for s in segments), steps_per_unit, int(ncp_sweeps), int(ncp_polish))
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class State:
+    """Simulator state at grid point ``ξ = index · h``.
+
+    - `index`: step counter (int32 scalar; keep it unbatched under ``vmap``).
+    - `bit_direction`: ``(2,)`` θ0 (plane 2 inclination, plane 3 azimuthal arc).
+    - `chords`: ``(n, 2)`` chord mean directions ⟨Θ⟩_(k).
+    - `history`: ring buffer of the drilled hole, see `bpm_jax._delay`.
+    - `contact_force`: ``(n-1, 2)`` last contact forces (warm start of the NCP).
+    - `grid`: static `Grid`.
+    """
+
+    index: Any
+    bit_direction: Any
+    chords: Any
+    history: Any
+    contact_force: Any
+    grid: Grid = dataclasses.field(metadata=dict(static=True))
+
+
+class StepOutput(NamedTuple):
+    """Quantities at the grid point where a step starts (force of that step)."""
+
+    hole_direction: jax.Array  # (2,) Θ0
+    bit_direction: jax.Array  # (2,) θ0
+    chords: jax.Array  # (n, 2)
+    contact_force: jax.Array  # (n-1, 2)
+    stabilizer_offset: jax.Array  # (n-1, 2) δ
+    bit_force: jax.Array  # (2,)
+    bit_moment: jax.Array  # (2,)
+    ideal_force: jax.Array  # (2,)
+    ncp_residual: jax.Array  # () max over every contact solve of the step
+
+
+def _as_direction(v, dtype):
+    v = jnp.asarray(v, dtype=dtype)
+    if v.ndim == 0:
+        v = jnp.stack([v, jnp.zeros_like(v)])
+    if v.shape != (2,):
+        raise ValueError(f"a direction must be a scalar inclination or a (2,) vector, got shape {v.shape}")
+    return v
+
+
+def init_state(params: Params, steps_per_unit: int, initial_inclination=0.0, initial_bit_inclination=None,
+               *, ncp_sweeps: int = 2, ncp_polish: int = 6, dtype=None) -> State:
+    """State of a straight hole of direction `initial_inclination` drilled up to ``ξ = 0``.
+
+    `initial_inclination` is the hole direction for ξ ≤ 0 (scalar plane-2
+    inclination in radians, or a (plane 2, plane 3) pair); the bit starts aligned
+    with it unless `initial_bit_inclination` is given. The chord means equal the
+    window means of that history, as consistency requires.
+    """
+    grid = make_grid(params.segments, steps_per_unit, ncp_sweeps, ncp_polish)
+    dtype = dtype or jnp.result_type(params.eta_pi, float)
+    hole = _as_direction(initial_inclination, dtype)
+    bit = hole if initial_bit_inclination is None else _as_direction(initial_bit_inclination, dtype)
+    n = params.n_stabilizers
+    history = constant_history(grid.buffer_length, rk.C[1:], grid.h, hole)
+    return State(
+        index=jnp.zeros((), dtype=jnp.int32),
+        bit_direction=bit,
+        chords=jnp.broadcast_to(hole, (n, 2)),
+        history=history,
+        contact_force=jnp.zeros((n - 1, 2), dtype=dtype),
+        grid=grid,
+    )
+
+
+class _Model(NamedTuple):
+    """Step-invariant coefficients (depend on the parameters only)."""
+
+    A: jax.Array  # (4, 4)
+    B: jax.Array  # (4, m, 2)
+    a_sigma: jax.Array  # (4,)
+    Q: jax.Array  # (m, 2, 4)
+    q_sigma: jax.Array  # (m, 2)
+    Minv: jax.Array  # (4, 4)  (I − hγA)⁻¹
+    QMinv: jax.Array  # (m, 2, 4)
+    C_static: jax.Array  # (m, m, 2, 2)
+    C_stage: jax.Array  # (m, m, 2, 2)
+    clearance: jax.Array  # (m,)
+
+
+def _evaluate(params: Params, x, fc, sigma, chords0, lead_trail, rss):
+    """Rates, offsets and statics for ``x = (θ0, y)`` at one stage.
+
+    `lead_trail` is ``(n, 2)``: the partial integrals at each chord's trailing end.
+    """
+    seg = np.asarray(params.segments)
+    theta = x[:2]
+    y = x[2:]
+    lead = jnp.concatenate([y[None, :], lead_trail[:-1]], axis=0)
+    chords = chords0 + (lead - lead_trail) / seg[:, None]
+    g = chords - theta[None, :]
+    load = jnp.stack([-params.weight * sigma, jnp.zeros_like(sigma)])
+    resp = bha_statics(params.segments, g, rss, params.rss_position, load, fc)
+    dtheta = bit_rate(resp.bit_moment, params.eta_pi, params.epsilon, params.flip)
+    Theta0 = hole_direction(theta, resp.bit_force, params.eta_pi, params.walk)
+    return jnp.concatenate([dtheta, Theta0]), resp, Theta0, chords
+
+
+def _model(params: Params, grid: Grid, dtype) -> _Model:
+    n = params.n_stabilizers
+    m = n - 1
+    z4 = jnp.zeros((4,), dtype)
+    zf = jnp.zeros((m, 2), dtype)
+    zs = jnp.zeros((), dtype)
+    zc = jnp.zeros((n, 2), dtype)
+    zr = jnp.zeros((2,), dtype)
+
+    def rates(x, fc, s):
+        return _evaluate(params, x, fc, s, zc, zc, zr)[0]
+
+    def defl(x, fc, s):
+        return _evaluate(params, x, fc, s, zc, zc, zr)[1].deflection
+
+    A = jax.jacfwd(rates, 0)(z4, zf, zs)
+    B = jax.jacfwd(rates, 1)(z4, zf, zs)
+    a_sigma = jax.jacfwd(rates, 2)(z4, zf, zs)
+    Q = jax.jacfwd(defl, 0)(z4, zf, zs)
+    q_sigma = jax.jacfwd(defl, 2)(z4, zf, zs)
+    hg = grid.h * rk.GAMMA
+    Minv = jnp.linalg.inv(jnp.eye(4, dtype=dtype) - hg * A)
+    QMinv = jnp.einsum("iak,kl->ial", Q, Minv)
+    C_static = isotropic_compliance(jnp.asarray(contact_compliance(params.segments), dtype=dtype))
+    C_stage = C_static + hg * jnp.einsum("ial,ljb->ijab", QMinv, B)
+    clearance = params.clearances().astype(dtype)
+    return _Model(A, B, a_sigma, Q, q_sigma, Minv, QMinv, C_static, C_stage, clearance)
+
+
+def _step(params: Params, model: _Model, state: State, rss):
+    grid = state.grid
+    h = grid.h
+    hg = h * rk.GAMMA
+    dtype = state.bit_direction.dtype
+    rss = jnp.asarray(rss, dtype=dtype)
+    sweeps, polish = grid.ncp_sweeps, grid.ncp_polish
+    R = model.clearance
+    rows = read_rows(state.history, state.index, grid.delays)  # (n, 3, 2)
+    chords0 = state.chords
+    zero_c = jnp.zeros_like(chords0)
+    zf = jnp.zeros_like(state.contact_force)
+
+    def offsets(trail, sigma):
+        zx = jnp.zeros((4,), dtype)
+        e, resp, _, _ = _evaluate(params, zx, zf, jnp.zeros((), dtype), chords0, trail, rss)
+        return e + model.a_sigma * sigma, resp.deflection + model.q_sigma * sigma
+
+    def mv(Mx, v):
+        return jnp.einsum("kl,l->k", Mx, v)
+
+    def force_rates(fc):
+        return jnp.einsum("kjb,jb->k", model.B, fc)
+
+    # -- stage 1 (explicit): the state at ξ_n -------------------------------------------
+    x1 = jnp.concatenate([state.bit_direction, jnp.zeros((2,), dtype)])
+    sigma1 = jnp.sin(chords0[0, 0])
+    e1, q01 = offsets(zero_c, sigma1)
+    q1 = jnp.einsum("iak,k->ia", model.Q, x1) + q01
+    F1 = solve_contact(q1, model.C_static, R, state.contact_force, sweeps=sweeps, polish=polish)
+    res = jnp.max(contact_residual(q1, model.C_static, R, F1), initial=0.0)
+    k1 = e1 + mv(model.A, x1) + force_rates(F1)
+    _, resp1, Theta0, chords_now = _evaluate(params, x1, F1, sigma1, chords0, zero_c, rss)
+    out = StepOutput(Theta0, state.bit_direction, chords_now, F1, resp1.deflection, resp1.bit_force,
+                     resp1.bit_moment, resp1.ideal_force, res)
+
+    ks = [k1]
+    xs = [x1]
+    F = F1
+    for i in (1, 2, 3):
+        trail = rows[:, i - 1, :]
+        z = x1 + h * sum(rk.A[i, j] * ks[j] for j in range(i))
+        # predict the gravity factor with an Euler step of y, then correct once
+        y_pred = rk.C[i] * h * k1[2:]
+        sigma = jnp.sin(chords0[0, 0] + y_pred[0] - trail[0, 0])
+        for _ in range(2):
+            e, q0 = offsets(trail, sigma)
+            qh = jnp.einsum("iak,k->ia", model.QMinv, z + hg * e) + q0
+            F = solve_contact(qh, model.C_stage, R, F, sweeps=sweeps, polish=polish)
+            x = mv(model.Minv, z + hg * (force_rates(F) + e))
+            sigma = jnp.sin(chords0[0, 0] + x[2] - trail[0, 0])
+        res = jnp.maximum(res, jnp.max(contact_residual(qh, model.C_stage, R, F), initial=0.0))
+        ks.append(e + mv(model.A, x) + force_rates(F))
+        xs.append(x)
+
+    x_end = xs[-1]  # stiffly accurate: the last stage is the step result
+    y_end = x_end[2:]
+    partial = jnp.stack([xs[1][2:], xs[2][2:], y_end])  # (3, 2) at c = c2, c3, 1
+    seg = np.asarray(params.segments)
+    whole = rows[:, 2, :]
+    lead = jnp.concatenate([y_end[None, :], whole[:-1]], axis=0)
+    chords = chords0 + (lead - whole) / seg[:, None]
+    history = write_row(state.history, state.index, partial)
+    new = dataclasses.replace(
+        state,
+        index=state.index + 1,
+        bit_direction=x_end[:2],
+        chords=chords,
+        history=history,
+        contact_force=F,
+    )
+    return new, out
+
+
+def step(state: State, rss_force, params: Params):
+    """Advance one grid step ``h`` with the RSS force `rss_force` (2,) held over it.
+
+    Pure and jittable. Returns ``(new_state, output)`` with `StepOutput` describing
+    the grid point the step started from.
+    """
+    model = _model(params, state.grid, state.bit_direction.dtype)
+    return _step(params, model, state, rss_force)
+
+
+def observe(state: State, rss_force, params: Params, model: _Model | None = None) -> StepOutput:
+    """Outputs at the state's grid point under `rss_force` (no step taken)."""
+    if model is None:
+        model = _model(params, state.grid, state.bit_direction.dtype)
+    return _step(params, model, state, rss_force)[1]
