@@ -187,11 +187,10 @@ def _iterate(q, Cb, R, F, sweeps, polish):
     if m == 1:
         # one exact block step solves the single-stabilizer problem
         return _gs_sweep(q, Cb, R, jnp.zeros_like(F))
-    for _ in range(sweeps):
-        F = _gs_sweep(q, Cb, R, F)
-    for _ in range(polish):
-        F = _newton(q, Cb, R, F)
-        F = _gs_sweep(q, Cb, R, F)
+    # fixed trip counts; loops (not unrolled) keep compile times small. No derivative
+    # flows through them (custom_jvp), so reverse mode is unaffected.
+    F = jax.lax.fori_loop(0, sweeps, lambda _, F: _gs_sweep(q, Cb, R, F), F)
+    F = jax.lax.fori_loop(0, polish, lambda _, F: _gs_sweep(q, Cb, R, _newton(q, Cb, R, F)), F)
     return F
 
 
@@ -236,4 +235,8 @@ def solve_contact(q, compliance, clearance, init=None, *, sweeps: int = 2, polis
         Cb = isotropic_compliance(Cb)
     R = jnp.broadcast_to(jnp.asarray(clearance, dtype=q.dtype), (m,))
     F0 = jnp.zeros_like(q) if init is None else jnp.asarray(init, dtype=q.dtype)
-    return _solve(q, Cb, R, F0, int(sweeps), int(polish))
+    return _solve_jit(q, Cb, R, F0, int(sweeps), int(polish))
+
+
+# jit so eager calls compile once per shape (inside other jits it simply inlines)
+_solve_jit = jax.jit(_solve, static_argnums=(4, 5))

@@ -1,0 +1,113 @@
+"""The main job: the seed's step responses (§3.1–3.2), written as PNG and CSV."""
+
+from __future__ import annotations
+
+import csv
+import os
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from ._actuation import rss_step
+from ._params import Params
+from ._rollout import simulate
+
+# Scenario values as chosen here (the seed's text and Table 3.1 disagree; see
+# MODEL-NOTES): benchmark BHA λ = (1, 1), Δ = 1/6, ε = 0.1, w̃ = 2.45e-3,
+# R̃* = 0.01 as in the text of §3.1, step 2e-2 in plane 2 at ξ = 1.
+STEP_AT = 1.0
+STEP_FORCE = (2e-2, 0.0)
+CLEARANCE = 1e-2
+ETA_PIS = (0.5, 0.2, 0.05)
+CLEARANCES_32 = (0.0, 1e-3, 1.5e-3, 2e-3)
+FORCE_32 = (0.7e-3, 0.7e-3)
+
+
+def benchmark_params(eta_pi, clearance=CLEARANCE, weight=2.45e-3, walk=0.0, flip=0.0) -> Params:
+    """The seed's two-stabilizer benchmark BHA (λ = (1, 1), Δ = 1/6, ε = 0.1)."""
+    return Params(segments=(1.0, 1.0), rss_position=1.0 / 6.0, eta_pi=eta_pi, epsilon=0.1,
+                  walk=walk, flip=flip, weight=weight, clearance=clearance)
+
+
+def _write_csv(path: Path, rows: list[dict], header_comment: str):
+    with open(path, "w", newline="") as fh:
+        fh.write(f"# {header_comment}\n")
+        w = csv.DictWriter(fh, fieldnames=list(rows[0].keys()))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def run_demo(out_dir: str | os.PathLike = "bpm_out", steps_per_unit: int = 100, length: float = 10.0):
+    """Simulate the step responses and write ``step_response.png/.csv`` and
+    ``clearance_effect.png/.csv`` into `out_dir`. Returns the written paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    sim = jax.jit(lambda p, r: simulate(p, r, length, steps_per_unit))
+    rss = rss_step(STEP_AT, STEP_FORCE)
+    rows = []
+    fig, axes = plt.subplots(len(ETA_PIS), 3, figsize=(13, 8.5), sharex=True)
+    for r, ep in enumerate(ETA_PIS):
+        tr = jax.device_get(sim(benchmark_params(ep), rss))
+        xi = np.asarray(tr.xi)
+        ax = axes[r]
+        ax[0].plot(xi, tr.hole_inclination, label="Θ0 (hole)")
+        ax[0].plot(xi, tr.bit_inclination, "--", label="θ0 (bit)")
+        ax[0].set_ylabel(f"ηΠ = {ep}\nangle [rad]")
+        ax[1].plot(xi, tr.contact_force[:, 0, 0], color="C3")
+        ax[1].set_ylabel("F̃_1,2")
+        ax[2].plot(xi, tr.bit_tilt[:, 0], color="C2")
+        ax[2].set_ylabel("bit tilt ψ2 [rad]")
+        for j in range(len(xi)):
+            rows.append(dict(eta_pi=ep, xi=f"{xi[j]:.6f}", hole_inclination=f"{tr.hole_inclination[j]:.10e}",
+                             bit_inclination=f"{tr.bit_inclination[j]:.10e}",
+                             hole_azimuth_arc=f"{tr.hole_azimuth_arc[j]:.10e}",
+                             contact_force_2=f"{tr.contact_force[j, 0, 0]:.10e}",
+                             contact_force_3=f"{tr.contact_force[j, 0, 1]:.10e}",
+                             bit_tilt_2=f"{tr.bit_tilt[j, 0]:.10e}",
+                             ncp_residual=f"{tr.ncp_residual[j]:.3e}"))
+    axes[0, 0].legend(loc="upper left")
+    for a in axes[-1]:
+        a.set_xlabel("ξ = L/ℓ1")
+    fig.suptitle(f"Step in F̃_RSS,2 = {STEP_FORCE[0]} at ξ = {STEP_AT}; λ = (1, 1), Δ = 1/6, ε = 0.1, "
+                 f"w̃ = 2.45e-3, R̃* = {CLEARANCE} (seed Fig. 3.1.1)")
+    fig.tight_layout()
+    p1 = out / "step_response.png"
+    fig.savefig(p1, dpi=110)
+    plt.close(fig)
+    c1 = out / "step_response.csv"
+    _write_csv(c1, rows, f"bpm_jax step response; steps_per_unit={steps_per_unit}; scaled units")
+
+    rows = []
+    rss32 = rss_step(STEP_AT, FORCE_32)
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    for R in CLEARANCES_32:
+        tr = jax.device_get(sim(benchmark_params(0.5, clearance=R), rss32))
+        xi = np.asarray(tr.xi)
+        axes[0].plot(xi, tr.hole_inclination, label=f"R̃* = {R:g}")
+        axes[1].plot(xi, tr.bit_tilt[:, 0])
+        axes[2].plot(xi, np.hypot(tr.contact_force[:, 0, 0], tr.contact_force[:, 0, 1]))
+        for j in range(len(xi)):
+            rows.append(dict(clearance=R, xi=f"{xi[j]:.6f}", hole_inclination=f"{tr.hole_inclination[j]:.10e}",
+                             hole_azimuth_arc=f"{tr.hole_azimuth_arc[j]:.10e}",
+                             bit_tilt_2=f"{tr.bit_tilt[j, 0]:.10e}",
+                             contact_force_norm=f"{np.hypot(*tr.contact_force[j, 0]):.10e}"))
+    axes[0].set_ylabel("Θ0 [rad]")
+    axes[1].set_ylabel("ψ2 [rad]")
+    axes[2].set_ylabel("|F̃_1|")
+    axes[0].legend()
+    for a in axes:
+        a.set_xlabel("ξ")
+    fig.suptitle("Clearance effect, step F̃_RSS,2 = F̃_RSS,3 = 7e-4 at ξ = 1, ηΠ = 0.5 (seed Fig. 3.2.1)")
+    fig.tight_layout()
+    p2 = out / "clearance_effect.png"
+    fig.savefig(p2, dpi=110)
+    plt.close(fig)
+    c2 = out / "clearance_effect.csv"
+    _write_csv(c2, rows, f"bpm_jax clearance effect; steps_per_unit={steps_per_unit}; scaled units")
+    return [p1, c1, p2, c2]

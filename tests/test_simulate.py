@@ -1,0 +1,374 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import bpm_jax as bpm
+from beam_reference import beam_solve
+
+
+def bench(eta_pi=0.5, clearance=1e-3, weight=2.45e-3, walk=0.0, flip=0.0, epsilon=0.1):
+    return bpm.Params(segments=(1.0, 1.0), rss_position=1 / 6, eta_pi=eta_pi, epsilon=epsilon,
+                      walk=walk, flip=flip, weight=weight, clearance=clearance)
+
+
+STEP = bpm.rss_step(at=1.0, force=(2e-2, 0.0))
+
+
+# -- symmetries and invariants ---------------------------------------------------------
+def test_planar_case_keeps_plane3_exactly_zero():
+    for ep in (0.5, 0.05):
+        tr = bpm.simulate(bench(ep), STEP, length=6.0, steps_per_unit=50)
+        assert np.all(np.asarray(tr.hole_azimuth_arc) == 0.0)
+        assert np.all(np.asarray(tr.bit_azimuth_arc) == 0.0)
+        assert np.all(np.asarray(tr.contact_force[..., 1]) == 0.0)
+        assert np.abs(np.asarray(tr.hole_inclination)).max() > 1e-2
+
+
+def test_identical_planes_without_gravity_walk_flip():
+    both = bpm.rss_step(1.0, (2e-2, 2e-2))
+    for ep in (0.5, 0.2, 0.05):
+        tr = bpm.simulate(bench(ep, clearance=1e-2, weight=0.0), both, length=8.0, steps_per_unit=50)
+        np.testing.assert_allclose(np.asarray(tr.hole_inclination), np.asarray(tr.hole_azimuth_arc), rtol=0, atol=1e-13)
+        # the circular clearance couples the planes: not the planar response
+        planar = bpm.simulate(bench(ep, clearance=1e-2, weight=0.0), STEP, length=8.0, steps_per_unit=50)
+        assert np.abs(np.asarray(tr.hole_inclination - planar.hole_inclination)).max() > 1e-3
+
+
+def test_ideal_stabilizers_decouple_and_superpose():
+    p = bench(0.3, clearance=0.0, weight=0.0)
+    a = bpm.simulate(p, bpm.rss_step(1.0, (2e-2, 0.0)), length=6.0, steps_per_unit=50)
+    b = bpm.simulate(p, bpm.rss_step(1.0, (0.0, 1e-2)), length=6.0, steps_per_unit=50)
+    ab = bpm.simulate(p, bpm.rss_step(1.0, (2e-2, 1e-2)), length=6.0, steps_per_unit=50)
+    np.testing.assert_allclose(np.asarray(ab.hole_direction), np.asarray(a.hole_direction + b.hole_direction), atol=1e-14)
+    np.testing.assert_allclose(np.asarray(b.hole_azimuth_arc), 0.5 * np.asarray(a.hole_inclination), atol=1e-14)
+
+
+@pytest.mark.parametrize("alpha", [0.7, -2.0])
+def test_rotating_the_force_rotates_the_response(alpha):
+    # isotropic statics and circular walls: without gravity the planes are a 2-vector
+    p = bench(0.2, clearance=1e-3, weight=0.0, walk=0.15, flip=-0.2)
+    f = np.array([2e-2, 5e-3])
+    c, s = np.cos(alpha), np.sin(alpha)
+    Rm = np.array([[c, -s], [s, c]])
+    a = bpm.simulate(p, bpm.rss_step(1.0, f), length=6.0, steps_per_unit=50)
+    b = bpm.simulate(p, bpm.rss_step(1.0, Rm @ f), length=6.0, steps_per_unit=50)
+    np.testing.assert_allclose(np.asarray(b.hole_direction), np.asarray(a.hole_direction) @ Rm.T, atol=1e-13)
+    np.testing.assert_allclose(np.asarray(b.contact_force[:, 0]), np.asarray(a.contact_force[:, 0]) @ Rm.T, atol=1e-13)
+
+
+@pytest.mark.parametrize("inc", [0.0, 0.4])
+def test_straight_hole_stays_straight(inc):
+    p = bench(0.2, weight=0.0)
+    tr = bpm.simulate(p, bpm.rss_constant((0.0, 0.0)), length=5.0, steps_per_unit=50, initial_inclination=(inc, 0.1))
+    if inc == 0.0:  # vertical start: bit-for-bit straight
+        tr = bpm.simulate(p, bpm.rss_constant((0.0, 0.0)), length=5.0, steps_per_unit=50)
+        np.testing.assert_array_equal(np.asarray(tr.hole_direction), 0.0)
+    else:  # inclined: only rounding (sums of stage weights) may show
+        np.testing.assert_allclose(np.asarray(tr.hole_inclination), inc, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(np.asarray(tr.hole_azimuth_arc), 0.1, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(np.asarray(tr.contact_force), 0.0)
+
+
+def test_chords_stay_window_means_of_the_history():
+    p = bench(0.2, clearance=1e-3)
+    st = bpm.init_state(p, 20, initial_inclination=0.2)
+    np.testing.assert_allclose(np.asarray(st.chords), 0.2 * np.asarray([[1, 0], [1, 0]]))
+    step = jax.jit(bpm.step)
+    for _ in range(97):
+        st, _ = step(st, jnp.array([2e-2, 1e-2]), p)
+    # rebuild the chord means from the stored whole-step integrals of Θ0
+    n_now = int(st.index)
+    rows = np.asarray(st.history)[:, 2, :]
+    def window(a, b):  # steps [a, b)
+        return sum(rows[j % rows.shape[0]] for j in range(a, b))
+    np.testing.assert_allclose(np.asarray(st.chords[0]), window(n_now - 20, n_now), atol=1e-13)
+    np.testing.assert_allclose(np.asarray(st.chords[1]), window(n_now - 40, n_now - 20), atol=1e-13)
+
+
+# -- steady curvature ---------------------------------------------------------------------
+def steady_curvature_one_stabilizer(F, delta, eta_pi, eps, walk, flip):
+    """Closed form for n = 1 (λ = 1), complex notation v = v2 + i v3 (README §Steady curvature)."""
+    bm = delta * (2 - delta) * (1 - delta) / 2
+    bf = (3 * delta**2 - delta**3) / 2 - 1
+    ew, ef = np.exp(1j * walk), np.exp(1j * flip)
+    k = -F * (bm + ew * bf / (eta_pi + ew)) / (eta_pi * eps / ef + eta_pi / (2 * (eta_pi + ew)))
+    return np.array([k.real, k.imag])
+
+
+def steady_curvature_beam(segments, F, delta, eta_pi, eps, walk, flip):
+    """Steady state of an ideal BHA from the independent beam solver: Θ0 = κξ + c, θ0 = Θ0 + ψ."""
+    seg = np.asarray(segments)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    mids = 0.5 * (s[:-1] + s[1:])
+    n = len(seg)
+
+    def rot(a, v):
+        return np.array([np.cos(a) * v[0] - np.sin(a) * v[1], np.sin(a) * v[0] + np.cos(a) * v[1]])
+
+    def residual(x):
+        kap, psi, fc = x[:2], x[2:4], x[4:].reshape(n - 1, 2)
+        g = -mids[:, None] * kap[None, :] - psi[None, :]
+        r = beam_solve(segments, g, F, delta, np.zeros(2), fc)
+        return np.concatenate([eta_pi * eps * kap + rot(flip, r["bit_moment"]),
+                               eta_pi * psi - rot(walk, r["bit_force"]), r["deflection"].ravel()])
+
+    size = 4 + 2 * (n - 1)
+    r0 = residual(np.zeros(size))
+    J = np.stack([residual(e) - r0 for e in np.eye(size)], axis=1)
+    return np.linalg.solve(J, -r0)[:2]
+
+
+def test_steady_curvature_closed_form_one_stabilizer():
+    F = np.array([3e-3, -1e-3])
+    for walk, flip in [(0.0, 0.0), (0.2, -0.25)]:
+        p = bpm.Params(segments=(1.0,), rss_position=0.3, eta_pi=0.6, epsilon=0.2, walk=walk, flip=flip, weight=0.0, clearance=())
+        tr = bpm.simulate(p, bpm.rss_constant(F), length=40.0, steps_per_unit=50)
+        kap = (np.asarray(tr.hole_direction[-1]) - np.asarray(tr.hole_direction[-501])) / 10.0
+        np.testing.assert_allclose(kap, steady_curvature_one_stabilizer(complex(*F), 0.3, 0.6, 0.2, walk, flip), rtol=1e-8)
+        np.testing.assert_allclose(kap, steady_curvature_beam((1.0,), F, 0.3, 0.6, 0.2, walk, flip), rtol=1e-8)
+
+
+def test_steady_curvature_ideal_benchmark_and_linearity():
+    F = np.array([2e-3, 1e-3])
+    p = bench(0.5, clearance=0.0, weight=0.0, walk=0.1, flip=0.05)
+    tr = bpm.simulate(p, bpm.rss_constant(F), length=60.0, steps_per_unit=50)
+    kap = (np.asarray(tr.hole_direction[-1]) - np.asarray(tr.hole_direction[-501])) / 10.0
+    np.testing.assert_allclose(kap, steady_curvature_beam((1.0, 1.0), F, 1 / 6, 0.5, 0.1, 0.1, 0.05), rtol=1e-7)
+    tr2 = bpm.simulate(p, bpm.rss_constant(3 * F), length=60.0, steps_per_unit=50)
+    np.testing.assert_allclose(np.asarray(tr2.hole_direction), 3 * np.asarray(tr.hole_direction), rtol=1e-12, atol=1e-15)
+
+
+# -- the seed's scenarios (chapter 3) ------------------------------------------------------
+def _extrema_amplitudes(x):
+    d = np.diff(x)
+    idx = np.where(np.sign(d[1:]) != np.sign(d[:-1]))[0] + 1
+    return np.abs(np.diff(x[idx]))
+
+
+def test_fig_3_1_1_damped_decaying_growing():
+    def ptp(tr, lo, hi):
+        xi = np.asarray(tr.xi)
+        return np.ptp(np.asarray(tr.bit_tilt[:, 0])[(xi >= lo) & (xi <= hi)])
+
+    runs = {ep: bpm.simulate(bench(ep, clearance=1e-2), STEP, length=10.0, steps_per_unit=100) for ep in (0.5, 0.2, 0.05)}
+    tr = runs[0.5]
+    # no oscillation: once the stabilizers have passed the kink the tilt is flat; upper wall only
+    assert ptp(tr, 6, 10) < 1e-2 * ptp(tr, 1, 4)
+    assert np.all(np.asarray(tr.contact_force[:, 0, 0]) <= 0)
+    tr = runs[0.2]
+    amp = _extrema_amplitudes(np.asarray(tr.bit_tilt[:, 0])[np.asarray(tr.xi) > 3])
+    assert len(amp) >= 8 and 0.05 < ptp(tr, 8, 10) / ptp(tr, 3, 5) < 0.8  # oscillation that decays
+    assert np.all(np.asarray(tr.contact_force[:, 0, 0]) <= 0)
+    tr = runs[0.05]
+    assert ptp(tr, 8, 10) > 3 * ptp(tr, 3, 5)  # growing
+    F = np.asarray(tr.contact_force[:, 0, 0])
+    assert F.min() < 0 < F.max()  # bounces between the walls
+    assert np.any(F == 0)
+
+
+def test_hopf_onset_between_0_14_and_0_155():
+    # seed §3.1: ηΠ* ≈ 0.147 for the ideal benchmark
+    def growth(ep):
+        tr = bpm.simulate(bench(ep, clearance=0.0, weight=0.0), STEP, length=60.0, steps_per_unit=50)
+        xi = np.asarray(tr.xi)
+        t = np.asarray(tr.bit_tilt[:, 0])
+        a1 = np.ptp(t[(xi > 20) & (xi < 30)])
+        a2 = np.ptp(t[xi > 50])
+        return a2 / a1
+    assert growth(0.14) > 1.0 > growth(0.155)
+
+
+def test_larger_clearance_delays_first_contact():
+    # seed Fig. 3.2.1 (ηΠ = 0.2 chosen here): later first contact, more bit tilt, more build
+    rss = bpm.rss_step(1.0, (0.7e-3, 0.7e-3))
+    first, tilt, build = [], [], []
+    for R in (0.0, 1e-3, 1.5e-3, 2e-3):
+        tr = bpm.simulate(bench(0.2, clearance=R), rss, length=20.0, steps_per_unit=50)
+        on = np.linalg.norm(np.asarray(tr.contact_force[:, 0]), axis=-1) > 0
+        first.append(np.asarray(tr.xi)[on][0])
+        tilt.append(-float(tr.bit_tilt[-1, 0]))
+        build.append(float(tr.hole_inclination[-1]))
+    assert first[0] < first[1] < first[2] < first[3]
+    assert tilt[0] < tilt[1] < tilt[2] < tilt[3]
+    assert build[0] < build[1] < build[2] < build[3]
+    tr0 = bpm.simulate(bench(0.2, clearance=0.0), rss, length=20.0, steps_per_unit=50)
+    after = np.asarray(tr0.xi) >= 1.0
+    assert np.linalg.norm(np.asarray(tr0.contact_force[after, 0]), axis=-1).min() > 0  # ideal: always held
+
+
+def test_fig_3_3_1_long_path():
+    rss = bpm.rss_piecewise(breaks=(400.0, 800.0, 1200.0),
+                            forces=[(2e-3, -3e-3), (1e-3, -1.5e-3), (-1e-3, 1.5e-3), (0.0, 0.0)])
+    # without gravity the settled curvature is constant (gravity makes it drift with inclination)
+    tr = bpm.simulate(bench(0.2, clearance=1e-3, weight=0.0), rss, length=1600.0, steps_per_unit=20)
+    xi = np.asarray(tr.xi)
+    Th = np.asarray(tr.hole_direction)
+    for end in (400.0, 800.0, 1200.0, 1600.0):
+        # constant curvature over the last stretch before each switch
+        k1 = (Th[xi == end - 50][0] - Th[xi == end - 100][0]) / 50
+        k2 = (Th[xi == end - 1][0] - Th[xi == end - 51][0]) / 50
+        assert np.all(np.abs(k1 - k2) <= 1e-3 * np.abs(k1).max() + 1e-9)
+    tr = bpm.simulate(bench(0.2, clearance=1e-3), rss, length=1600.0, steps_per_unit=20)
+    F = np.linalg.norm(np.asarray(tr.contact_force[:, 0]), axis=-1)
+    assert F[(xi > 390) & (xi < 400)].min() > 0  # on the wall while steering
+    assert np.all(F[xi > 1300] == 0.0)  # zero force in the last section: the stabilizer leaves the wall
+    assert float(np.max(tr.ncp_residual)) < 1e-12
+
+
+# -- numerics -------------------------------------------------------------------------------
+def test_third_order_convergence_smooth_case():
+    p = bench(0.3, clearance=0.0, weight=2.45e-3, walk=0.2, flip=-0.1)
+    rss = bpm.rss_step(1.0, (2e-2, 1e-2))
+    ref = bpm.simulate(p, rss, length=10.0, steps_per_unit=1600, initial_inclination=0.3)
+    errs = []
+    for spu in (50, 100, 200):
+        tr = bpm.simulate(p, rss, length=10.0, steps_per_unit=spu, initial_inclination=0.3)
+        errs.append(float(np.abs(np.asarray(tr.hole_direction) - np.asarray(ref.hole_direction[:: 1600 // spu])).max()))
+    orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all(orders > 2.7), (errs, orders)
+
+
+@pytest.mark.parametrize("eta_pi, epsilon", [(0.5, 2e-3), (1.0, 1e-3), (0.25, 4e-3), (2.0, 0.1)])
+def test_stiff_bit_relaxation_stable_at_default_grid(eta_pi, epsilon):
+    p = bench(eta_pi, clearance=1e-3, epsilon=epsilon)
+    rss = bpm.rss_step(1.0, (2e-2, 1e-2))
+    a = bpm.simulate(p, rss, length=20.0, steps_per_unit=50)
+    b = bpm.simulate(p, rss, length=20.0, steps_per_unit=400)
+    xi = np.asarray(a.xi)
+    assert np.all(np.isfinite(np.asarray(a.hole_direction)))
+    # the bit's boundary layer after the force step (width ~ηΠε) is not resolved by h = 0.02,
+    # but it is damped (L-stability), and the hole is accurate once it has passed
+    assert np.abs(np.asarray(a.bit_direction) - np.asarray(b.bit_direction[::8])).max() < 1e-3
+    err = np.abs(np.asarray(a.hole_direction) - np.asarray(b.hole_direction[::8])).max(axis=1)
+    assert err[xi > 1.1].max() < 1e-4
+
+
+@pytest.mark.parametrize("segments, clearance", [((1.0, 1.0, 1.0), (1e-3, 2e-3)), ((1.0, 0.8, 1.2, 1.0), 1e-3)])
+def test_several_non_ideal_stabilizers_converge(segments, clearance):
+    p = bpm.Params(segments=segments, rss_position=0.25, eta_pi=0.4, epsilon=0.1, walk=0.1, flip=0.1,
+                   weight=2.45e-3, clearance=clearance)
+    tr = bpm.simulate(p, bpm.rss_step(1.0, (2e-2, -1e-2)), length=12.0, steps_per_unit=20)
+    assert float(np.max(tr.ncp_residual)) < 1e-10
+    F = np.linalg.norm(np.asarray(tr.contact_force), axis=-1)
+    assert F.max() > 0
+
+
+# -- JAX transformations -------------------------------------------------------------------------
+def test_jit_matches_disable_jit():
+    p = bench(0.2, clearance=1e-3)
+    rss = bpm.rss_step(0.1, (2e-2, 1e-2))
+    a = bpm.simulate(p, rss, length=0.8, steps_per_unit=5)
+    with jax.disable_jit():
+        b = bpm.simulate(p, rss, length=0.8, steps_per_unit=5)
+    np.testing.assert_allclose(np.asarray(a.hole_direction), np.asarray(b.hole_direction), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(np.asarray(a.contact_force), np.asarray(b.contact_force), rtol=1e-12, atol=1e-15)
+
+
+def test_vmap_matches_loop_over_params_and_forces():
+    eps = jnp.array([0.5, 0.2, 0.1])
+    Rs = jnp.array([0.0, 1e-3, 2e-3])
+    fs = jnp.array([[2e-2, 0.0], [1e-2, 1e-2], [0.0, -2e-2]])
+
+    def run(e, R, f):
+        return bpm.simulate(bench(e, clearance=R), bpm.rss_step(1.0, f), length=4.0, steps_per_unit=25).hole_direction
+
+    batched = jax.vmap(run)(eps, Rs, fs)
+    for i in range(3):
+        np.testing.assert_allclose(np.asarray(batched[i]), np.asarray(run(eps[i], Rs[i], fs[i])), rtol=1e-12, atol=1e-15)
+    # per-step force arrays batch too
+    arr = jnp.broadcast_to(fs[:, None, :], (3, 100, 2))
+    b2 = jax.vmap(lambda f: bpm.simulate(bench(0.3), f, length=4.0, steps_per_unit=25).hole_direction)(arr)
+    np.testing.assert_allclose(np.asarray(b2[1]), np.asarray(bpm.simulate(bench(0.3), arr[1], length=4.0, steps_per_unit=25).hole_direction))
+
+
+def test_no_retrace_on_new_parameter_values():
+    from bpm_jax._rollout import _simulate
+
+    bpm.simulate(bench(0.3), STEP, length=3.0, steps_per_unit=20)
+    n0 = _simulate._cache_size()
+    for ep, R, w in [(0.4, 2e-3, 1e-3), (0.7, 0.0, 0.0)]:
+        bpm.simulate(bench(ep, clearance=R, weight=w, walk=0.1), bpm.rss_step(2.0, (1e-2, 3e-3)), length=3.0, steps_per_unit=20)
+    assert _simulate._cache_size() == n0
+
+
+def test_float32_runs_close_to_float64():
+    ref = bpm.simulate(bench(0.2), STEP, length=10.0, steps_per_unit=50)
+    with jax.enable_x64(False):
+        tr = bpm.simulate(bench(0.2), STEP, length=10.0, steps_per_unit=50)
+        assert tr.hole_inclination.dtype == jnp.float32
+        h32 = np.asarray(tr.hole_direction, dtype=np.float64)
+    scale = np.abs(np.asarray(ref.hole_direction)).max()
+    assert np.abs(h32 - np.asarray(ref.hole_direction)).max() < 1e-4 * scale
+
+
+def test_step_is_jittable_and_matches_simulate():
+    p = bench(0.2)
+    st = bpm.init_state(p, 20)
+    step = jax.jit(bpm.step)
+    outs = []
+    for j in range(60):
+        f = jnp.array([2e-2, 0.0]) if j >= 20 else jnp.zeros(2)
+        st, o = step(st, f, p)
+        outs.append(np.asarray(o.hole_direction))
+    tr = bpm.simulate(p, STEP, length=3.0, steps_per_unit=20)
+    np.testing.assert_allclose(np.array(outs), np.asarray(tr.hole_direction[:60]), rtol=1e-12, atol=1e-15)
+
+
+# -- input validation ---------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(rss_position=0.0), "rss_position"),
+        (dict(rss_position=1.2), "rss_position"),
+        (dict(segments=(1.1, 1.0)), "λ_\\(1\\)"),
+        (dict(segments=(1.0, -1.0)), "segment"),
+        (dict(eta_pi=0.0), "eta_pi"),
+        (dict(eta_pi=-1.0), "eta_pi"),
+        (dict(epsilon=0.0), "epsilon"),
+        (dict(clearance=-1e-3), "clearance"),
+        (dict(clearance=(1e-3, 2e-3)), "one value per non-ideal stabilizer"),
+        (dict(eta_pi=float("nan")), "not finite"),
+        (dict(clearance=float("nan")), "non-finite"),
+        (dict(weight=-1.0), "weight"),
+        (dict(walk=2.0), "walk"),
+    ],
+)
+def test_bad_params_raise(kwargs, match):
+    base = dict(segments=(1.0, 1.0), rss_position=1 / 6, eta_pi=0.2, epsilon=0.1, walk=0.0, flip=0.0,
+                weight=2.45e-3, clearance=1e-3)
+    base.update(kwargs)
+    with pytest.raises(ValueError, match=match):
+        bpm.Params(**base)
+
+
+def test_single_stabilizer_needs_empty_clearance():
+    with pytest.raises(ValueError, match="clearance=\\(\\)"):
+        bpm.Params(segments=(1.0,), clearance=1e-3)
+    bpm.Params(segments=(1.0,), clearance=())
+
+
+def test_incompatible_grid_raises_with_hint():
+    p = bpm.Params(segments=(1.0, 0.55), clearance=1e-3)
+    with pytest.raises(ValueError, match="steps_per_unit values that work include \\[20, 40"):
+        bpm.simulate(p, STEP, length=2.0, steps_per_unit=50)
+    with pytest.raises(ValueError, match="whole number of steps"):
+        bpm.simulate(bench(), STEP, length=1.234, steps_per_unit=10)
+
+
+def test_bad_forces_raise():
+    with pytest.raises(ValueError, match="non-finite"):
+        bpm.simulate(bench(), np.array([np.nan, 0.0]), length=2.0, steps_per_unit=10)
+    with pytest.raises(ValueError, match="per-step"):
+        bpm.simulate(bench(), np.zeros((7, 2)), length=2.0, steps_per_unit=10)
+    with pytest.raises(ValueError, match="strictly increasing"):
+        bpm.rss_piecewise(breaks=(2.0, 1.0), forces=[(0, 0)] * 3)
+    with pytest.raises(ValueError, match="need 3 force pairs"):
+        bpm.rss_piecewise(breaks=(1.0, 2.0), forces=[(0, 0)] * 2)
+
+
+def test_params_inside_transformations():
+    # construction with tracers must not validate or call bool() on them
+    f = jax.jit(lambda e, R: bpm.simulate(bench(e, clearance=R), STEP, length=2.0, steps_per_unit=10).hole_inclination[-1])
+    g = jax.grad(f, argnums=(0, 1))(0.3, 1e-3)
+    assert all(np.isfinite(float(x)) for x in g)
