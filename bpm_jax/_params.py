@@ -109,28 +109,28 @@ class Params:
             v = _values(getattr(self, name))
             if v is None:
                 return None
-            if v.ndim != 0:
-                raise ValueError(f"{name} must be a scalar, got shape {v.shape}")
-            if not np.isfinite(v):
-                raise ValueError(f"{name} = {float(v)!r} is not finite")
-            return float(v)
+            # a leading batch shape is allowed (for vmap over a batched Params); every
+            # value is checked
+            if not np.all(np.isfinite(v)):
+                raise ValueError(f"{name} = {v.tolist()!r} is not finite")
+            return v
 
         d = scalar("rss_position")
-        if d is not None and not (0.0 < d < 1.0):
+        if d is not None and not np.all((0.0 < d) & (d < 1.0)):
             raise ValueError(
                 f"rss_position Δ = {d!r} must lie strictly between 0 (bit) and 1 (first stabilizer)"
             )
         for name, sym in (("eta_pi", "ηΠ"), ("epsilon", "ε")):
             v = scalar(name)
-            if v is not None and not v > 0:
-                raise ValueError(f"{name} {sym} = {v!r} must be > 0")
+            if v is not None and not np.all(v > 0):
+                raise ValueError(f"{name} {sym} = {v.tolist()!r} must be > 0")
         for name in ("walk", "flip"):
             v = scalar(name)
-            if v is not None and not abs(v) < math.pi / 2:
-                raise ValueError(f"{name} = {v!r} rad must satisfy |{name}| < π/2 (angles are in radians)")
+            if v is not None and not np.all(np.abs(v) < math.pi / 2):
+                raise ValueError(f"{name} = {v.tolist()!r} rad must satisfy |{name}| < π/2 (angles are in radians)")
         w = scalar("weight")
-        if w is not None and w < 0:
-            raise ValueError(f"weight w̃ = {w!r} must be ≥ 0")
+        if w is not None and np.any(w < 0):
+            raise ValueError(f"weight w̃ = {w.tolist()!r} must be ≥ 0")
         c = _values(self.clearance)
         if c is not None:
             if m == 0:
@@ -140,12 +140,12 @@ class Params:
                         "pass clearance=()"
                     )
             else:
-                if c.ndim == 0 or c.shape == (m,):
+                if c.ndim == 0 or c.shape[-1] == m:
                     pass
                 else:
                     raise ValueError(
                         f"clearance must be a scalar or have one value per non-ideal stabilizer "
-                        f"(n - 1 = {m}), got shape {c.shape}"
+                        f"(n - 1 = {m}; a batch axis may lead), got shape {c.shape}"
                     )
                 if not np.all(np.isfinite(c)):
                     raise ValueError("clearance contains a non-finite value")

@@ -1,0 +1,48 @@
+import csv
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_ci_runs_the_readme_test_command():
+    readme = (ROOT / "README.md").read_text()
+    block = readme.split("## Quick start", 1)[1].split("```bash", 1)[1].split("```", 1)[0]
+    commands = [line.strip() for line in block.strip().splitlines() if line.strip()]
+    assert len(commands) == 2
+    ci = (ROOT / ".ci" / "run").read_text()
+    assert commands[1] in ci
+    assert "demo" in commands[0]
+
+
+def test_demo_writes_figures_and_csv(tmp_path):
+    from bpm_jax._demo import run_demo
+
+    paths = run_demo(tmp_path, steps_per_unit=20, length=4.0)
+    names = sorted(p.name for p in paths)
+    assert names == ["clearance_effect.csv", "clearance_effect.png", "step_response.csv", "step_response.png"]
+    for p in paths:
+        assert p.stat().st_size > 1000
+    with open(tmp_path / "step_response.csv") as fh:
+        next(fh)
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 3 * 81
+    assert {"eta_pi", "xi", "hole_inclination", "contact_force_2"} <= set(rows[0])
+
+
+def test_cli_help_and_demo(tmp_path, capsys):
+    from bpm_jax.__main__ import main
+
+    assert main([]) == 2
+    assert main(["demo", "--out", str(tmp_path), "--steps-per-unit", "10"]) == 0
+    assert "step_response.png" in capsys.readouterr().out
+
+
+def test_notebooks_run_top_to_bottom():
+    import nbformat
+    from nbclient import NotebookClient
+
+    for path in sorted((ROOT / "notebooks").glob("*.ipynb")):
+        nb = nbformat.read(path, as_version=4)
+        NotebookClient(nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}).execute()
+        errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]
+        assert not errors, path.name
