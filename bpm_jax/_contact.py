@@ -147,12 +147,41 @@ def _active_system(F, Cb, R):
     return J, N, n, active
 
 
+def _gauss_solve(J, b):
+    """Dense solve by Gaussian elimination with partial pivoting, unrolled for the
+    small static sizes here (2(n−1) ≤ ~8). Plain jnp ops: fuses under jit, batches
+    under vmap, and differentiates/transposes like any other expression."""
+    n = J.shape[0]
+    A = jnp.concatenate([J, b[:, None]], axis=1)
+    rows = jnp.arange(n)
+    for k in range(n):
+        col = jnp.where(rows >= k, jnp.abs(A[:, k]), -1.0)
+        p = jnp.argmax(col)
+        is_k = (rows == k)[:, None]
+        is_p = (rows == p)[:, None]
+        row_k = A[k]
+        row_p = A[p]
+        A = jnp.where(is_k, row_p[None, :], jnp.where(is_p, row_k[None, :], A))
+        piv = A[k, k]
+        factors = jnp.where(rows > k, A[:, k] / piv, 0.0)
+        A = A - factors[:, None] * A[k][None, :]
+    x = [None] * n
+    for k in reversed(range(n)):
+        acc = A[k, n]
+        for j in range(k + 1, n):
+            acc = acc - A[k, j] * x[j]
+        x[k] = acc / A[k, k]
+    return jnp.stack(x)
+
+
 def _solve_small(J, b):
     if J.shape[0] == 2:
         det = J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]
         x0 = (J[1, 1] * b[0] - J[0, 1] * b[1]) / det
         x1 = (J[0, 0] * b[1] - J[1, 0] * b[0]) / det
         return jnp.stack([x0, x1])
+    if J.shape[0] <= 8:
+        return _gauss_solve(J, b)
     return jnp.linalg.solve(J, b)
 
 

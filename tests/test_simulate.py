@@ -372,3 +372,18 @@ def test_params_inside_transformations():
     f = jax.jit(lambda e, R: bpm.simulate(bench(e, clearance=R), STEP, length=2.0, steps_per_unit=10).hole_inclination[-1])
     g = jax.grad(f, argnums=(0, 1))(0.3, 1e-3)
     assert all(np.isfinite(float(x)) for x in g)
+
+
+def test_simulate_under_user_jit_and_batched_params():
+    f = jax.jit(bpm.simulate, static_argnames=("length", "steps_per_unit"))
+    a = f(bench(0.3), STEP, length=3.0, steps_per_unit=20)
+    b = bpm.simulate(bench(0.3), STEP, length=3.0, steps_per_unit=20)
+    np.testing.assert_allclose(np.asarray(a.hole_direction), np.asarray(b.hole_direction), rtol=1e-13, atol=1e-16)
+    # a Params whose leaves all carry a leading batch axis can be vmapped directly
+    B = 3
+    P = bpm.Params(segments=(1.0, 1.0), rss_position=jnp.full(B, 1 / 6), eta_pi=jnp.array([0.3, 0.5, 0.8]),
+                   epsilon=jnp.full(B, 0.1), walk=jnp.zeros(B), flip=jnp.zeros(B), weight=jnp.zeros(B),
+                   clearance=jnp.array([[1e-3], [2e-3], [0.0]]))
+    out = jax.vmap(lambda p: bpm.simulate(p, STEP, 3.0, 20).hole_inclination)(P)
+    one = bpm.simulate(bench(0.5, clearance=2e-3, weight=0.0), STEP, 3.0, 20).hole_inclination
+    np.testing.assert_allclose(np.asarray(out[1]), np.asarray(one), rtol=1e-12, atol=1e-16)
