@@ -151,23 +151,23 @@ def _gauss_solve(J, b):
     """Dense solve by Gaussian elimination with partial pivoting, unrolled for the
     small static sizes here (2(n−1) ≤ ~8). Plain jnp ops: fuses under jit, batches
     under vmap, and differentiates/transposes like any other expression."""
+    # J and b are kept apart so the map stays linear in b (the JVP's tangent)
     n = J.shape[0]
-    A = jnp.concatenate([J, b[:, None]], axis=1)
+    A = J
     rows = jnp.arange(n)
     for k in range(n):
         col = jnp.where(rows >= k, jnp.abs(A[:, k]), -1.0)
         p = jnp.argmax(col)
-        is_k = (rows == k)[:, None]
-        is_p = (rows == p)[:, None]
-        row_k = A[k]
-        row_p = A[p]
-        A = jnp.where(is_k, row_p[None, :], jnp.where(is_p, row_k[None, :], A))
-        piv = A[k, k]
-        factors = jnp.where(rows > k, A[:, k] / piv, 0.0)
+        is_k = rows == k
+        is_p = rows == p
+        A = jnp.where(is_k[:, None], A[p][None, :], jnp.where(is_p[:, None], A[k][None, :], A))
+        b = jnp.where(is_k, b[p], jnp.where(is_p, b[k], b))
+        factors = jnp.where(rows > k, A[:, k] / A[k, k], 0.0)
         A = A - factors[:, None] * A[k][None, :]
+        b = b - factors * b[k]
     x = [None] * n
     for k in reversed(range(n)):
-        acc = A[k, n]
+        acc = b[k]
         for j in range(k + 1, n):
             acc = acc - A[k, j] * x[j]
         x[k] = acc / A[k, k]
