@@ -387,3 +387,22 @@ def test_simulate_under_user_jit_and_batched_params():
     out = jax.vmap(lambda p: bpm.simulate(p, STEP, 3.0, 20).hole_inclination)(P)
     one = bpm.simulate(bench(0.5, clearance=2e-3, weight=0.0), STEP, 3.0, 20).hole_inclination
     np.testing.assert_allclose(np.asarray(out[1]), np.asarray(one), rtol=1e-12, atol=1e-16)
+
+
+def test_gradient_through_simulate_matches_finite_differences():
+    names = ("eta_pi", "epsilon", "walk", "flip", "weight", "clearance", "rss_position")
+    x0 = np.array([0.3, 0.1, 0.1, -0.1, 2.45e-3, 1e-3, 1 / 6, 2e-2])
+
+    def loss(x):
+        p = bpm.Params(segments=(1.0, 1.0), **{k: x[i] for i, k in enumerate(names)})
+        tr = bpm.simulate(p, bpm.rss_step(1.0, jnp.stack([x[7], 1e-2])), 6.0, 50)
+        return jnp.sum(tr.hole_inclination**2) + jnp.sum(tr.hole_azimuth_arc)
+
+    g = np.asarray(jax.jit(jax.grad(loss))(jnp.asarray(x0)))
+    f = jax.jit(loss)
+    for i in range(len(x0)):
+        e = 1e-6 * abs(x0[i])
+        dx = np.zeros_like(x0)
+        dx[i] = e
+        fd = (float(f(x0 + dx)) - float(f(x0 - dx))) / (2 * e)
+        assert abs(g[i] - fd) <= 1e-6 * abs(fd) + 1e-9, (i, g[i], fd)
