@@ -22,6 +22,7 @@ CLEARANCE = 1e-2
 ETA_PIS = (0.5, 0.2, 0.05)
 CLEARANCES_32 = (0.0, 1e-3, 1.5e-3, 2e-3)
 FORCE_32 = (0.7e-3, 0.7e-3)
+ETA_PI_32 = 0.2  # the seed does not say; 0.2 shows every clearance touching the wall
 
 
 def benchmark_params(eta_pi, clearance=CLEARANCE, weight=2.45e-3, walk=0.0, flip=0.0) -> Params:
@@ -85,9 +86,10 @@ def run_demo(out_dir: str | os.PathLike = "bpm_out", steps_per_unit: int = 100, 
 
     rows = []
     rss32 = rss_step(STEP_AT, FORCE_32)
+    sim32 = jax.jit(lambda p, r: simulate(p, r, 2 * length, steps_per_unit))
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
     for R in CLEARANCES_32:
-        tr = jax.device_get(sim(benchmark_params(0.5, clearance=R), rss32))
+        tr = jax.device_get(sim32(benchmark_params(ETA_PI_32, clearance=R), rss32))
         xi = np.asarray(tr.xi)
         axes[0].plot(xi, tr.hole_inclination, label=f"R̃* = {R:g}")
         axes[1].plot(xi, tr.bit_tilt[:, 0])
@@ -103,7 +105,7 @@ def run_demo(out_dir: str | os.PathLike = "bpm_out", steps_per_unit: int = 100, 
     axes[0].legend()
     for a in axes:
         a.set_xlabel("ξ")
-    fig.suptitle("Clearance effect, step F̃_RSS,2 = F̃_RSS,3 = 7e-4 at ξ = 1, ηΠ = 0.5 (seed Fig. 3.2.1)")
+    fig.suptitle(f"Clearance effect, step F̃_RSS,2 = F̃_RSS,3 = 7e-4 at ξ = 1, ηΠ = {ETA_PI_32} (seed Fig. 3.2.1)")
     fig.tight_layout()
     p2 = out / "clearance_effect.png"
     fig.savefig(p2, dpi=110)
