@@ -9,12 +9,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._params import _as_leaf, _values
+from ._params import _as_leaf, _values, register_validated_pytree
 
 __all__ = ["RssSchedule", "rss_step", "rss_piecewise", "rss_constant", "per_step_forces"]
 
 
-@jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class RssSchedule:
     """Piecewise-constant RSS pad force on the BHA, in scaled units (F / F*).
@@ -54,6 +53,9 @@ class RssSchedule:
         """Force at borehole length(s) ``xi`` (right-continuous)."""
         k = jnp.searchsorted(self.breaks, jnp.asarray(xi), side="right")
         return jnp.asarray(self.forces)[k]
+
+
+register_validated_pytree(RssSchedule, ("breaks", "forces"))
 
 
 def rss_step(at: float = 1.0, force=(2e-2, 0.0)) -> RssSchedule:

@@ -20,9 +20,11 @@ the form ``a I + b J``), which keeps it positive definite for |flip| < π/2.
 ``F_i ← prox(F_i − r_i δ_i)`` with the exact block step ``r_i = C[i, i]⁻¹``. Each
 block update is then the closed-form single-stabilizer solution, so for one
 non-ideal stabilizer one sweep is exact; for several it is exact block coordinate
-descent on the convex objective above, which converges (linearly). A fixed number
-of sweeps is followed by semismooth Newton polishing on the detected active set
-(each accepted only if it lowers the residual) and a final sweep. Iteration counts
+descent on the convex objective above, which converges (linearly) for the symmetric
+static compliance (the stage compliance is ~1% non-symmetric; its symmetric part
+stays positive definite). A fixed number of sweeps is followed by rounds of an
+active-set Newton step (releasing wall forces whose multiplier would turn negative;
+each step kept only if it lowers the residual) and a sweep. Iteration counts
 are static; the KKT residual is returned so non-convergence is visible.
 
 **Derivatives.** `solve_contact` is a `jax.custom_jvp`: the tangent is the implicit
@@ -185,7 +187,7 @@ def _solve_small(J, b):
     return jnp.linalg.solve(J, b)
 
 
-def _newton(q, Cb, R, F):
+def _newton_direction(q, Cb, R, F):
     m = F.shape[0]
     J, N, n, active = _active_system(F, Cb, R)
     delta = q + _matvec(Cb, F)
@@ -193,14 +195,28 @@ def _newton(q, Cb, R, F):
     rhs = -jnp.einsum("iab,ib->ia", N, r)
     rhs = jnp.where(active[:, None], rhs, 0.0)
     dF = _solve_small(J, rhs.reshape(2 * m)).reshape(m, 2)
-    dF = jnp.where(active[:, None], dF, 0.0)
+    return jnp.where(active[:, None], dF, 0.0), active
+
+
+def _newton(q, Cb, R, F):
+    """One safeguarded active-set Newton step on the KKT system.
+
+    A wall force that the full step would reverse (its multiplier would turn
+    negative) is released and the step recomputed without it; stabilizers that
+    penetrate are picked up by the Gauss–Seidel sweep that follows. The best
+    candidate is kept only if it lowers the KKT residual.
+    """
+    dF, active = _newton_direction(q, Cb, R, F)
+    full = F + dF
+    reverse = active & (R > 0) & (jnp.sum(full * F, axis=-1) < 0)
+    F_rel = jnp.where(reverse[:, None], 0.0, F)
+    dF2, _ = _newton_direction(q, Cb, R, F_rel)
     best = F
     best_res = jnp.max(contact_residual(q, Cb, R, F))
-    # damped candidates: Newton is only locally convergent on the disc constraints
-    for t in (0.25, 0.5, 1.0):
-        cand = F + t * dF
-        # keep each wall force pointing the same way
-        ok = jnp.all(jnp.where(active, jnp.sum(cand * F, axis=-1) >= 0, True))
+    candidates = [(F + t * dF, active) for t in (0.5, 1.0)] + [(F_rel + dF2, active & ~reverse)]
+    for cand, act in candidates:
+        # a kept wall force must not flip to the other side
+        ok = jnp.all(jnp.where(act, jnp.sum(cand * F, axis=-1) >= 0, True))
         ok &= jnp.all(jnp.isfinite(cand))
         res = jnp.max(contact_residual(q, Cb, R, cand))
         take = ok & (res < best_res)
@@ -244,7 +260,7 @@ def _solve_jvp(sweeps, polish, primals, tangents):
     return F, dF
 
 
-def solve_contact(q, compliance, clearance, init=None, *, sweeps: int = 2, polish: int = 6):
+def solve_contact(q, compliance, clearance, init=None, *, sweeps: int = 2, polish: int = 10):
     """Wall forces on the non-ideal stabilizers.
 
     **Arguments:**

@@ -43,7 +43,33 @@ def _values(x: Any) -> np.ndarray | None:
         return None
 
 
-@jax.tree_util.register_dataclass
+def register_validated_pytree(cls, leaf_fields, static_fields=()):
+    """Register a frozen dataclass whose constructor validates.
+
+    Unflattening (JAX rebuilding the object from transformed leaves: gradients,
+    tangents, optimizer states, vmap axis specs) bypasses ``__init__``, so only
+    objects built by the user are validated.
+    """
+    keys = tuple(jax.tree_util.GetAttrKey(f) for f in leaf_fields)
+
+    def flatten_with_keys(obj):
+        return [(k, getattr(obj, f)) for k, f in zip(keys, leaf_fields)], tuple(getattr(obj, f) for f in static_fields)
+
+    def flatten(obj):
+        return [getattr(obj, f) for f in leaf_fields], tuple(getattr(obj, f) for f in static_fields)
+
+    def unflatten(aux, leaves):
+        obj = object.__new__(cls)
+        for f, v in zip(static_fields, aux):
+            object.__setattr__(obj, f, v)
+        for f, v in zip(leaf_fields, leaves):
+            object.__setattr__(obj, f, v)
+        return obj
+
+    jax.tree_util.register_pytree_with_keys(cls, flatten_with_keys, unflatten, flatten)
+    return cls
+
+
 @dataclasses.dataclass(frozen=True)
 class Params:
     """Scaled parameters of a BHA with ``n`` stabilizers (``n - 1`` non-ideal).
@@ -65,8 +91,12 @@ class Params:
       ``n = 1``. ``0`` makes a stabilizer ideal.
 
     Every argument except `segments` is an array leaf, so `Params` can be built
-    inside `jax.jit`, `jax.vmap` and `jax.grad`. Construction validates concrete
-    values and raises `ValueError`; traced values are let through unchecked.
+    inside `jax.jit`, `jax.vmap` and `jax.grad`, and is itself a pytree (``grad``
+    w.r.t. a `Params`, optax states, ``tree_map`` all work). Construction validates
+    concrete values and raises `ValueError`; traced values are let through
+    unchecked, and pytrees JAX rebuilds (gradients, tangents) are not validated.
+    A batch axis may lead every leaf (for ``vmap`` over a stacked `Params`); the
+    clearance then needs its stabilizer axis last, shape ``(B, n - 1)``.
     """
 
     segments: tuple[float, ...] = dataclasses.field(metadata=dict(static=True))
@@ -89,7 +119,9 @@ class Params:
         if len(segs) < 1:
             raise ValueError("segments must have at least one entry (n ≥ 1)")
         for k, s in enumerate(segs, start=1):
-            if not (isinstance(s, (int, float)) and math.isfinite(s) and s > 0):
+            if isinstance(s, (np.integer, np.floating)):
+                s = float(s)
+            if not (isinstance(s, (int, float)) and not isinstance(s, bool) and math.isfinite(s) and s > 0):
                 raise ValueError(f"segment λ_({k}) = {s!r} must be a finite number > 0")
         if abs(segs[0] - 1.0) > 1e-12:
             raise ValueError(
@@ -184,3 +216,10 @@ class Params:
     def replace(self, **changes) -> "Params":
         """Copy with some fields changed (validated like the constructor)."""
         return dataclasses.replace(self, **changes)
+
+
+register_validated_pytree(
+    Params,
+    ("rss_position", "eta_pi", "epsilon", "walk", "flip", "weight", "clearance"),
+    ("segments",),
+)

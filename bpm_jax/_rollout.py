@@ -92,7 +92,7 @@ def simulate(
     initial_inclination=0.0,
     initial_bit_inclination=None,
     ncp_sweeps: int = 2,
-    ncp_polish: int = 6,
+    ncp_polish: int = 10,
 ) -> Trajectory:
     """Simulate the hole drilled from ξ = 0 to ξ = `length`.
 
@@ -111,7 +111,9 @@ def simulate(
       scalar (plane 2) or (plane 2, plane 3). Default: vertical.
     - `initial_bit_inclination`: bit direction at ξ = 0 (default: along the hole).
     - `ncp_sweeps`, `ncp_polish`: static contact-solver iteration counts (used for
-      two or more non-ideal stabilizers; one is solved in closed form).
+      two or more non-ideal stabilizers; one is solved in closed form). The defaults
+      reach residuals ≤ 1e-10 for usual spacings; stabilizers closer than ~0.5 ℓ1
+      may need ``ncp_polish`` 12–16. Check `Trajectory.ncp_residual`.
 
     **Returns:** a `Trajectory` with ``N + 1`` samples. Works under `jax.jit`
     (mark `length`, `steps_per_unit` static) and `jax.vmap` over any `Params`
@@ -126,6 +128,13 @@ def simulate(
         v = _values(rss)
         if v is not None and not np.all(np.isfinite(v)):
             raise ValueError("rss forces contain a non-finite value")
+    for name, v in (("initial_inclination", initial_inclination), ("initial_bit_inclination", initial_bit_inclination)):
+        vals = _values(v) if v is not None else None
+        if vals is not None:
+            if not np.all(np.isfinite(vals)):
+                raise ValueError(f"{name} = {vals.tolist()!r} is not finite (initial direction)")
+            if vals.shape not in ((), (2,)):
+                raise ValueError(f"{name} must be a scalar inclination or a (2,) pair, got shape {vals.shape}")
     init = (initial_inclination, initial_bit_inclination)
     return _simulate(params, rss, init, grid, N, dtype)
 

@@ -30,7 +30,7 @@ from ._bha import bha_statics, contact_compliance
 from ._bit import bit_rate, hole_direction
 from ._contact import contact_residual, isotropic_compliance, solve_contact
 from ._delay import constant_history, read_rows, write_row
-from ._params import Params
+from ._params import Params, _values
 
 __all__ = ["State", "StepOutput", "Grid", "init_state", "step", "make_grid"]
 
@@ -42,7 +42,7 @@ class Grid:
     segments: tuple[float, ...]
     steps_per_unit: int
     ncp_sweeps: int = 2
-    ncp_polish: int = 6
+    ncp_polish: int = 10
 
     @property
     def h(self) -> float:
@@ -58,7 +58,7 @@ class Grid:
         return self.delays[-1]
 
 
-def make_grid(segments, steps_per_unit, ncp_sweeps=2, ncp_polish=6) -> Grid:
+def make_grid(segments, steps_per_unit, ncp_sweeps=2, ncp_polish=10) -> Grid:
     """Validated `Grid`: every stabilizer position must be a whole number of steps."""
     if isinstance(steps_per_unit, bool) or not isinstance(steps_per_unit, (int, np.integer)):
         if isinstance(steps_per_unit, float) and steps_per_unit.is_integer():
@@ -79,7 +79,7 @@ def make_grid(segments, steps_per_unit, ncp_sweeps=2, ncp_polish=6) -> Grid:
         )
         k, p = bad[0]
         raise ValueError(
-            f"stabilizer {k} at s̃ = {p!r} is not a whole number of steps for "
+            f"stabilizer {k} at s̃ = {float(p):g} is not a whole number of steps for "
             f"steps_per_unit = {steps_per_unit} (h = 1/{steps_per_unit}); {hint}"
         )
     if int(round(pos[0] * steps_per_unit)) < 1:
@@ -126,6 +126,9 @@ class StepOutput(NamedTuple):
 
 
 def _as_direction(v, dtype):
+    vals = _values(v)
+    if vals is not None and not np.all(np.isfinite(vals)):
+        raise ValueError(f"initial direction {vals.tolist()!r} is not finite")
     v = jnp.asarray(v, dtype=dtype)
     if v.ndim == 0:
         v = jnp.stack([v, jnp.zeros_like(v)])
@@ -135,7 +138,7 @@ def _as_direction(v, dtype):
 
 
 def init_state(params: Params, steps_per_unit: int, initial_inclination=0.0, initial_bit_inclination=None,
-               *, ncp_sweeps: int = 2, ncp_polish: int = 6, dtype=None) -> State:
+               *, ncp_sweeps: int = 2, ncp_polish: int = 10, dtype=None) -> State:
     """State of a straight hole of direction `initial_inclination` drilled up to ``ξ = 0``.
 
     `initial_inclination` is the hole direction for ξ ≤ 0 (scalar plane-2

@@ -85,7 +85,7 @@ def test_several_stabilizers_kkt_and_scipy(segments):
         assert kkt_violation(q, C, R, F) < 1e-10
         res = bpm.contact_residual(q, isotropic_compliance(jnp.asarray(C)), jnp.asarray(R), F)
         assert float(res.max()) < 1e-10
-        # strictly convex projection: ours is feasible and at least as good as SLSQP's optimum
+        # strictly convex projection: ours is feasible and at least as good as the primal solver's
         d_ref, fun = _primal_projection(q, C, R)
         d = q + C @ np.asarray(F)
         assert np.all(np.linalg.norm(d, axis=1) <= R * (1 + 1e-12))

@@ -61,13 +61,14 @@ def test_rotating_the_force_rotates_the_response(alpha):
 def test_straight_hole_stays_straight(inc):
     p = bench(0.2, weight=0.0)
     tr = bpm.simulate(p, bpm.rss_constant((0.0, 0.0)), length=5.0, steps_per_unit=50, initial_inclination=(inc, 0.1))
+    # only rounding (sums of stage weights) may show
+    np.testing.assert_allclose(np.asarray(tr.hole_inclination), inc, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(np.asarray(tr.hole_azimuth_arc), 0.1, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(np.asarray(tr.contact_force), 0.0)
     if inc == 0.0:  # vertical start: bit-for-bit straight
         tr = bpm.simulate(p, bpm.rss_constant((0.0, 0.0)), length=5.0, steps_per_unit=50)
         np.testing.assert_array_equal(np.asarray(tr.hole_direction), 0.0)
-    else:  # inclined: only rounding (sums of stage weights) may show
-        np.testing.assert_allclose(np.asarray(tr.hole_inclination), inc, rtol=0, atol=1e-15)
-        np.testing.assert_allclose(np.asarray(tr.hole_azimuth_arc), 0.1, rtol=0, atol=1e-15)
-    np.testing.assert_array_equal(np.asarray(tr.contact_force), 0.0)
+        np.testing.assert_array_equal(np.asarray(tr.bit_direction), 0.0)
 
 
 def test_chords_stay_window_means_of_the_history():
@@ -361,6 +362,8 @@ def test_bad_forces_raise():
         bpm.simulate(bench(), np.array([np.nan, 0.0]), length=2.0, steps_per_unit=10)
     with pytest.raises(ValueError, match="per-step"):
         bpm.simulate(bench(), np.zeros((7, 2)), length=2.0, steps_per_unit=10)
+    with pytest.raises(ValueError, match="initial direction"):
+        bpm.simulate(bench(), STEP, length=2.0, steps_per_unit=10, initial_inclination=float("nan"))
     with pytest.raises(ValueError, match="strictly increasing"):
         bpm.rss_piecewise(breaks=(2.0, 1.0), forces=[(0, 0)] * 3)
     with pytest.raises(ValueError, match="need 3 force pairs"):
@@ -406,3 +409,51 @@ def test_gradient_through_simulate_matches_finite_differences():
         dx[i] = e
         fd = (float(f(x0 + dx)) - float(f(x0 - dx))) / (2 * e)
         assert abs(g[i] - fd) <= 1e-6 * abs(fd) + 1e-9, (i, g[i], fd)
+
+
+def test_grad_with_respect_to_params_pytree_and_optax():
+    import optax
+
+    p = bench(0.3, clearance=1e-3)
+    rss = bpm.rss_step(1.0, (2e-2, 1e-2))
+
+    def loss(p, rss):
+        return jnp.sum(bpm.simulate(p, rss, 3.0, 20).hole_inclination ** 2)
+
+    gp, gr = jax.grad(loss, argnums=(0, 1))(p, rss)
+    assert isinstance(gp, bpm.Params) and isinstance(gr, bpm.RssSchedule)
+    e = 1e-7
+    fd = (loss(p.replace(eta_pi=0.3 + e), rss) - loss(p.replace(eta_pi=0.3 - e), rss)) / (2 * e)
+    assert float(gp.eta_pi) == pytest.approx(float(fd), rel=1e-6)
+    # gradients and optimizer states are pytrees of the same kind and are not validated
+    opt = optax.adam(1e-3)
+    state = opt.init(p)
+    updates, _ = opt.update(gp, state, p)
+    p2 = optax.apply_updates(p, updates)
+    assert isinstance(p2, bpm.Params) and float(p2.eta_pi) != 0.3
+
+
+@pytest.mark.parametrize("segments", [(1.0, 0.5, 1.5, 1.0), (1.0, 1.0, 1.0)])
+def test_default_contact_solver_converges_over_random_bhas(segments):
+    # randomized BHAs and force schedules in the ranges users sweep; defaults only
+    m = len(segments) - 1
+    rng = np.random.default_rng(1)
+    B = 24
+    eta = rng.choice([0.2, 0.5, 1.0], size=B)
+    walk, flip = rng.uniform(-0.3, 0.3, size=(2, B))
+    cl = 10 ** rng.uniform(np.log10(5e-4), np.log10(3e-3), size=(B, m))
+    mag, ang = rng.uniform(0, 2e-2, size=(2, B, 4))
+    ang = ang * 2 * np.pi / 2e-2
+    forces = np.stack([mag * np.cos(ang), mag * np.sin(ang)], -1)
+    inc = rng.uniform(0, 1.2, size=B)
+
+    def run(e, w, f, c, fo, i0):
+        p = bpm.Params(segments=segments, rss_position=0.3, eta_pi=e, epsilon=0.1, walk=w, flip=f,
+                       weight=2.45e-3, clearance=c)
+        rss = bpm.rss_piecewise(breaks=jnp.array([1.0, 5.0, 9.0]), forces=fo)
+        tr = bpm.simulate(p, rss, length=14.0, steps_per_unit=20, initial_inclination=i0)
+        return jnp.max(tr.ncp_residual), jnp.mean(jnp.linalg.norm(tr.contact_force, axis=-1) > 0)
+
+    res, on = jax.jit(jax.vmap(run))(*map(jnp.asarray, (eta, walk, flip, cl, forces, inc)))
+    assert float(np.max(res)) < 1e-10
+    assert float(np.mean(on)) > 0.2  # the walls were really in play
