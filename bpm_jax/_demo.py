@@ -39,6 +39,29 @@ def _write_csv(path: Path, rows: list[dict], header_comment: str):
         w.writerows(rows)
 
 
+def _save(fig, rows, out: Path, stem: str, comment: str) -> list[Path]:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    png, csv_path = out / f"{stem}.png", out / f"{stem}.csv"
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+    _write_csv(csv_path, rows, comment + "; scaled units")
+    return [png, csv_path]
+
+
+def _rows(tr, **tags) -> list[dict]:
+    """CSV rows (one per grid point) of a trajectory, prefixed by scenario tags."""
+    cols = dict(
+        xi=tr.xi, hole_inclination=tr.hole_inclination, hole_azimuth_arc=tr.hole_azimuth_arc,
+        bit_inclination=tr.bit_inclination, bit_azimuth_arc=tr.bit_azimuth_arc,
+        contact_force_2=tr.contact_force[:, 0, 0], contact_force_3=tr.contact_force[:, 0, 1],
+        bit_tilt_2=tr.bit_tilt[:, 0], bit_tilt_3=tr.bit_tilt[:, 1], ncp_residual=tr.ncp_residual,
+    )
+    cols = {k: np.asarray(v) for k, v in cols.items()}
+    return [dict(tags, **{k: f"{v[j]:.10e}" for k, v in cols.items()}) for j in range(len(cols["xi"]))]
+
+
 def run_demo(out_dir: str | os.PathLike = "bpm_out", steps_per_unit: int = 100, length: float = 10.0):
     """Simulate the step responses and write ``step_response.png/.csv`` and
     ``clearance_effect.png/.csv`` into `out_dir`. Returns the written paths."""
@@ -64,25 +87,13 @@ def run_demo(out_dir: str | os.PathLike = "bpm_out", steps_per_unit: int = 100, 
         ax[1].set_ylabel("F̃_1,2")
         ax[2].plot(xi, tr.bit_tilt[:, 0], color="C2")
         ax[2].set_ylabel("bit tilt ψ2 [rad]")
-        for j in range(len(xi)):
-            rows.append(dict(eta_pi=ep, xi=f"{xi[j]:.6f}", hole_inclination=f"{tr.hole_inclination[j]:.10e}",
-                             bit_inclination=f"{tr.bit_inclination[j]:.10e}",
-                             hole_azimuth_arc=f"{tr.hole_azimuth_arc[j]:.10e}",
-                             contact_force_2=f"{tr.contact_force[j, 0, 0]:.10e}",
-                             contact_force_3=f"{tr.contact_force[j, 0, 1]:.10e}",
-                             bit_tilt_2=f"{tr.bit_tilt[j, 0]:.10e}",
-                             ncp_residual=f"{tr.ncp_residual[j]:.3e}"))
+        rows += _rows(tr, eta_pi=ep)
     axes[0, 0].legend(loc="upper left")
     for a in axes[-1]:
         a.set_xlabel("ξ = L/ℓ1")
     fig.suptitle(f"Step in F̃_RSS,2 = {STEP_FORCE[0]} at ξ = {STEP_AT}; λ = (1, 1), Δ = 1/6, ε = 0.1, "
                  f"w̃ = 2.45e-3, R̃* = {CLEARANCE} (seed Fig. 3.1.1)")
-    fig.tight_layout()
-    p1 = out / "step_response.png"
-    fig.savefig(p1, dpi=110)
-    plt.close(fig)
-    c1 = out / "step_response.csv"
-    _write_csv(c1, rows, f"bpm_jax step response; steps_per_unit={steps_per_unit}; scaled units")
+    written = _save(fig, rows, out, "step_response", f"bpm_jax step response; steps_per_unit={steps_per_unit}")
 
     rows = []
     rss32 = rss_step(STEP_AT, FORCE_32)
@@ -94,11 +105,7 @@ def run_demo(out_dir: str | os.PathLike = "bpm_out", steps_per_unit: int = 100, 
         axes[0].plot(xi, tr.hole_inclination, label=f"R̃* = {R:g}")
         axes[1].plot(xi, tr.bit_tilt[:, 0])
         axes[2].plot(xi, np.hypot(tr.contact_force[:, 0, 0], tr.contact_force[:, 0, 1]))
-        for j in range(len(xi)):
-            rows.append(dict(clearance=R, xi=f"{xi[j]:.6f}", hole_inclination=f"{tr.hole_inclination[j]:.10e}",
-                             hole_azimuth_arc=f"{tr.hole_azimuth_arc[j]:.10e}",
-                             bit_tilt_2=f"{tr.bit_tilt[j, 0]:.10e}",
-                             contact_force_norm=f"{np.hypot(*tr.contact_force[j, 0]):.10e}"))
+        rows += _rows(tr, clearance=R)
     axes[0].set_ylabel("Θ0 [rad]")
     axes[1].set_ylabel("ψ2 [rad]")
     axes[2].set_ylabel("|F̃_1|")
@@ -106,10 +113,5 @@ def run_demo(out_dir: str | os.PathLike = "bpm_out", steps_per_unit: int = 100, 
     for a in axes:
         a.set_xlabel("ξ")
     fig.suptitle(f"Clearance effect, step F̃_RSS,2 = F̃_RSS,3 = 7e-4 at ξ = 1, ηΠ = {ETA_PI_32} (seed Fig. 3.2.1)")
-    fig.tight_layout()
-    p2 = out / "clearance_effect.png"
-    fig.savefig(p2, dpi=110)
-    plt.close(fig)
-    c2 = out / "clearance_effect.csv"
-    _write_csv(c2, rows, f"bpm_jax clearance effect; steps_per_unit={steps_per_unit}; scaled units")
-    return [p1, c1, p2, c2]
+    written += _save(fig, rows, out, "clearance_effect", f"bpm_jax clearance effect; steps_per_unit={steps_per_unit}")
+    return written
