@@ -51,6 +51,13 @@ def main(quick=False):
     n = int(L * spu)
     rows.append(dict(case=f"single trajectory, ξ = {L:g}, {n} steps", seconds=t, compile_s=c,
                      throughput=n / t, unit="steps/s"))
+    p3 = bpm.Params(segments=(1.0, 1.0, 1.0), rss_position=0.25, eta_pi=0.3, epsilon=0.1, weight=2.45e-3,
+                    clearance=1e-3)
+    L3 = 20.0 if quick else 100.0
+    f3 = jax.jit(lambda e: bpm.simulate(p3.replace(eta_pi=e), rss, L3, spu).hole_direction)
+    t, c = timeit(f3, 0.3)
+    rows.append(dict(case=f"single trajectory, two non-ideal stabilizers (iterative NCP), {int(L3 * spu)} steps",
+                     seconds=t, compile_s=c, throughput=L3 * spu / t, unit="steps/s"))
     Lb = 10.0 if quick else 20.0
     for B in ((1, 16, 256) if quick else (1, 16, 256, 4096)):
         es = jnp.linspace(0.2, 0.8, B)
