@@ -256,8 +256,9 @@ def _step(params: Params, model: _Model, state: State, rss):
     F1 = solve_contact(q1, model.C_static, R, state.contact_force, sweeps=sweeps, polish=polish)
     res = jnp.max(contact_residual(q1, model.C_static, R, F1), initial=0.0)
     k1 = e1 + mv(model.A, x1) + force_rates(F1)
-    _, resp1, Theta0, chords_now = _evaluate(params, x1, F1, sigma1, chords0, zero_c, rss)
-    out = StepOutput(Theta0, state.bit_direction, chords_now, F1, resp1.deflection, resp1.bit_force,
+    # full statics at the grid point, for the outputs only (dropped by XLA when unused)
+    _, resp1, Theta0, _ = _evaluate(params, x1, F1, sigma1, chords0, zero_c, rss)
+    out = StepOutput(Theta0, state.bit_direction, chords0, F1, resp1.deflection, resp1.bit_force,
                      resp1.bit_moment, resp1.ideal_force, res)
 
     ks = [k1]
