@@ -457,3 +457,18 @@ def test_default_contact_solver_converges_over_random_bhas(segments):
     res, on = jax.jit(jax.vmap(run))(*map(jnp.asarray, (eta, walk, flip, cl, forces, inc)))
     assert float(np.max(res)) < 1e-10
     assert float(np.mean(on)) > 0.2  # the walls were really in play
+
+
+def test_error_through_contact_switches_goes_to_zero():
+    # switches fall between grid points, where the contact force has a kink: convergent but irregular
+    p = bench(0.3, clearance=1e-3, walk=0.2, flip=-0.1)
+    rss = bpm.rss_step(1.0, (2e-2, 1e-2))
+    ref = bpm.simulate(p, rss, length=10.0, steps_per_unit=3200, initial_inclination=0.3)
+    errs = {}
+    for spu in (25, 100, 400):
+        tr = bpm.simulate(p, rss, length=10.0, steps_per_unit=spu, initial_inclination=0.3)
+        errs[spu] = float(np.abs(np.asarray(tr.hole_direction) - np.asarray(ref.hole_direction[:: 3200 // spu])).max())
+    on = np.linalg.norm(np.asarray(ref.contact_force[:, 0]), axis=-1) > 0
+    assert 0.05 < on.mean() < 0.999  # it really switches
+    # observed: about first to second order through the switches (3e-4, 3e-5, 8e-6)
+    assert errs[100] < errs[25] / 2 and errs[400] < errs[100] / 2, errs
