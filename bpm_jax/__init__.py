@@ -23,6 +23,8 @@ from ._params import Params as Params
 from ._rollout import DEFAULT_STEPS_PER_UNIT as DEFAULT_STEPS_PER_UNIT
 from ._rollout import Trajectory as Trajectory
 from ._rollout import simulate as simulate
+from ._steady import SteadyState as SteadyState
+from ._steady import steady_state as steady_state
 from ._step import State as State
 from ._step import StepOutput as StepOutput
 from ._step import init_state as init_state

@@ -472,3 +472,39 @@ def test_error_through_contact_switches_goes_to_zero():
     assert 0.05 < on.mean() < 0.999  # it really switches
     # observed: about first to second order through the switches (3e-4, 3e-5, 8e-6)
     assert errs[100] < errs[25] / 2 and errs[400] < errs[100] / 2, errs
+
+
+@pytest.mark.parametrize(
+    "clearance, force",
+    [(0.0, (2e-3, 1e-3)), (1e-3, (2e-3, 1e-3)), (1e-3, (2e-3, -3e-3)), (3e-3, (1e-3, 0.0))],
+)
+def test_steady_state_matches_long_simulation(clearance, force):
+    p = bench(0.5, clearance=clearance, weight=0.0, walk=0.1, flip=0.05)
+    ss = jax.jit(bpm.steady_state)(p, jnp.asarray(force))
+    tr = bpm.simulate(p, bpm.rss_constant(force), length=80.0, steps_per_unit=50)
+    kap = (np.asarray(tr.hole_direction[-1]) - np.asarray(tr.hole_direction[-501])) / 10.0
+    np.testing.assert_allclose(np.asarray(ss.curvature), kap, rtol=1e-7)
+    np.testing.assert_allclose(np.asarray(ss.contact_force), np.asarray(tr.contact_force[-1]), rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(ss.bit_tilt), np.asarray(tr.bit_tilt[-1]), rtol=1e-6)
+    assert float(ss.residual) < 1e-14 and float(ss.ncp_residual) < 1e-14
+    if clearance == 3e-3:  # this stabilizer floats in the steady state
+        assert np.all(np.asarray(ss.contact_force) == 0.0)
+
+
+def test_steady_state_closed_form_gravity_and_gradient():
+    F = np.array([3e-3, -1e-3])
+    p = bpm.Params(segments=(1.0,), rss_position=0.3, eta_pi=0.6, epsilon=0.2, walk=0.2, flip=-0.25, clearance=())
+    ss = bpm.steady_state(p, F)
+    np.testing.assert_allclose(np.asarray(ss.curvature),
+                               steady_curvature_one_stabilizer(complex(*F), 0.3, 0.6, 0.2, 0.2, -0.25), rtol=1e-12)
+    # with gravity: quasi-steady at the current inclination
+    p = bench(0.5, clearance=1e-3, walk=0.1, flip=-0.1)
+    tr = bpm.simulate(p, bpm.rss_constant((2e-3, 1e-3)), length=80.0, steps_per_unit=50, initial_inclination=0.8)
+    kap = (np.asarray(tr.hole_direction[-1]) - np.asarray(tr.hole_direction[-501])) / 10.0
+    ss = bpm.steady_state(p, jnp.array([2e-3, 1e-3]), inclination=float(tr.hole_inclination[-251]))
+    np.testing.assert_allclose(np.asarray(ss.curvature), kap, rtol=2e-3)
+    # differentiable: d(build)/d(force) against finite differences, on the wall
+    f = jax.jit(lambda a: bpm.steady_state(p, jnp.stack([a, 1e-3]), inclination=0.8).curvature[0])
+    g = float(jax.grad(f)(2e-3))
+    fd = (float(f(2e-3 + 1e-8)) - float(f(2e-3 - 1e-8))) / 2e-8
+    assert g == pytest.approx(fd, rel=1e-6)
