@@ -100,6 +100,10 @@ class State:
     - `chords`: ``(n, 2)`` chord mean directions ⟨Θ⟩_(k).
     - `history`: ring buffer of the drilled hole, see `bpm_jax._delay`.
     - `contact_force`: ``(n-1, 2)`` last contact forces (warm start of the NCP).
+    - `compensation`: ``(n + 1, 2)`` Kahan compensation of the running sums
+      (``bit_direction`` then ``chords``): each step adds a small increment to an
+      angle of order 1, so plain float32 sums would lose about 1% of the curvature
+      over 10⁵ steps.
     - `grid`: static `Grid`.
     """
 
@@ -108,6 +112,7 @@ class State:
     chords: Any
     history: Any
     contact_force: Any
+    compensation: Any
     grid: Grid = dataclasses.field(metadata=dict(static=True))
 
 
@@ -158,6 +163,7 @@ def init_state(params: Params, steps_per_unit: int, initial_inclination=0.0, ini
         chords=jnp.broadcast_to(hole, (n, 2)),
         history=history,
         contact_force=jnp.zeros((n - 1, 2), dtype=dtype),
+        compensation=jnp.zeros((n + 1, 2), dtype=dtype),
         grid=grid,
     )
 
@@ -224,6 +230,13 @@ def _model(params: Params, grid: Grid, dtype) -> _Model:
     return _Model(A, B, a_sigma, Q, q_sigma, Minv, QMinv, C_static, C_stage, clearance)
 
 
+def _kahan_add(total, comp, inc):
+    """Compensated ``total + inc``; returns the new total and compensation."""
+    y = inc - comp
+    t = total + y
+    return t, (t - total) - y
+
+
 def _step(params: Params, model: _Model, state: State, rss):
     grid = state.grid
     h = grid.h
@@ -261,40 +274,47 @@ def _step(params: Params, model: _Model, state: State, rss):
     out = StepOutput(Theta0, state.bit_direction, chords0, F1, resp1.deflection, resp1.bit_force,
                      resp1.bit_moment, resp1.ideal_force, res)
 
+    # Stages are solved for the increments d = x − x1 (small numbers, so float32 keeps
+    # their digits); f(x1 + d) = f1 + A d + B F with f1 = e + A x1.
+    Ax1 = mv(model.A, x1)
     ks = [k1]
-    xs = [x1]
+    ds = [jnp.zeros_like(x1)]
     F = F1
     for i in (1, 2, 3):
         trail = rows[:, i - 1, :]
-        z = x1 + h * sum(rk.A[i, j] * ks[j] for j in range(i))
+        w = h * sum(rk.A[i, j] * ks[j] for j in range(i))
         # predict the gravity factor with an Euler step of y, then correct once
         y_pred = rk.C[i] * h * k1[2:]
         sigma = jnp.sin(chords0[0, 0] + y_pred[0] - trail[0, 0])
         for _ in range(2):
             e, q0 = offsets(trail, sigma)
-            qh = jnp.einsum("iak,k->ia", model.QMinv, z + hg * e) + q0
+            rhs = w + hg * (Ax1 + e)
+            qh = q1 - q01 + q0 + jnp.einsum("iak,k->ia", model.QMinv, rhs)
             F = solve_contact(qh, model.C_stage, R, F, sweeps=sweeps, polish=polish)
-            x = mv(model.Minv, z + hg * (force_rates(F) + e))
-            sigma = jnp.sin(chords0[0, 0] + x[2] - trail[0, 0])
+            d = mv(model.Minv, rhs + hg * force_rates(F))
+            sigma = jnp.sin(chords0[0, 0] + d[2] - trail[0, 0])
         res = jnp.maximum(res, jnp.max(contact_residual(qh, model.C_stage, R, F), initial=0.0))
-        ks.append(e + mv(model.A, x) + force_rates(F))
-        xs.append(x)
+        ks.append(e + Ax1 + mv(model.A, d) + force_rates(F))
+        ds.append(d)
 
-    x_end = xs[-1]  # stiffly accurate: the last stage is the step result
-    y_end = x_end[2:]
-    partial = jnp.stack([xs[1][2:], xs[2][2:], y_end])  # (3, 2) at c = c2, c3, 1
+    d_end = ds[-1]  # stiffly accurate: the last stage is the step result
+    y_end = d_end[2:]
+    partial = jnp.stack([ds[1][2:], ds[2][2:], y_end])  # (3, 2) at c = c2, c3, 1
     seg = np.asarray(params.segments)
     whole = rows[:, 2, :]
     lead = jnp.concatenate([y_end[None, :], whole[:-1]], axis=0)
-    chords = chords0 + (lead - whole) / seg[:, None]
+    increments = jnp.concatenate([d_end[None, :2], (lead - whole) / seg[:, None]], axis=0)
+    sums, comp = _kahan_add(jnp.concatenate([state.bit_direction[None, :], chords0], axis=0),
+                            state.compensation, increments)
     history = write_row(state.history, state.index, partial)
     new = dataclasses.replace(
         state,
         index=state.index + 1,
-        bit_direction=x_end[:2],
-        chords=chords,
+        bit_direction=sums[0],
+        chords=sums[1:],
         history=history,
         contact_force=F,
+        compensation=comp,
     )
     return new, out
 

@@ -508,3 +508,16 @@ def test_steady_state_closed_form_gravity_and_gradient():
     g = float(jax.grad(f)(2e-3))
     fd = (float(f(2e-3 + 1e-8)) - float(f(2e-3 - 1e-8))) / 2e-8
     assert g == pytest.approx(fd, rel=1e-6)
+
+
+def test_float32_long_path_keeps_its_digits():
+    # 32000 steps of small increments onto O(1) angles: compensated sums keep float32 close
+    rss = bpm.rss_piecewise(breaks=(400.0, 800.0, 1200.0),
+                            forces=[(2e-3, -3e-3), (1e-3, -1.5e-3), (-1e-3, 1.5e-3), (0.0, 0.0)])
+    ref = bpm.simulate(bench(0.2), rss, 1600.0, 20)
+    with jax.enable_x64(False):
+        tr = bpm.simulate(bench(0.2), rss, 1600.0, 20)
+        h32 = np.asarray(tr.hole_direction, dtype=np.float64)
+    scale = np.abs(np.asarray(ref.hole_direction)).max()
+    assert scale > 1.0
+    assert np.abs(h32 - np.asarray(ref.hole_direction)).max() < 1e-3 * scale
