@@ -23,6 +23,12 @@ from ._params import Params as Params
 from ._rollout import DEFAULT_STEPS_PER_UNIT as DEFAULT_STEPS_PER_UNIT
 from ._rollout import Trajectory as Trajectory
 from ._rollout import simulate as simulate
+from ._stability import HopfPoint as HopfPoint
+from ._stability import StabilityResult as StabilityResult
+from ._stability import characteristic_matrix as characteristic_matrix
+from ._stability import contact_tangent as contact_tangent
+from ._stability import critical_eta_pi as critical_eta_pi
+from ._stability import linear_stability as linear_stability
 from ._steady import SteadyState as SteadyState
 from ._steady import steady_state as steady_state
 from ._step import State as State

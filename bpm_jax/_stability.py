@@ -1,0 +1,226 @@
+"""Linear stability of the borehole model for a fixed contact set.
+
+With the contact set fixed the model is a linear delay equation whose delays are
+window means over the BHA segments. Inserting ``Θ0 = v e^{sξ}``, ``θ0 = w e^{sξ}``
+(``v, w`` complex 2-vectors, ``s`` per unit ℓ1) gives exactly
+
+``⟨Θ⟩_(k) = φ_k(s) v e^{sξ}``,  ``φ_k(s) = (e^{−s s̃_{k−1}} − e^{−s s̃_k}) / (s λ_(k))``,
+
+so ``g_k = φ_k v − w`` and the bit law yields a 4 × 4 characteristic matrix
+``Δ(s)`` (`characteristic_matrix`); its roots are the characteristic exponents.
+
+- ``contact="ideal"``: every non-ideal stabilizer held at the hole centre (R̃* = 0);
+- ``contact="free"``: they float (zero force), the BHA acts as if it had only the
+  last stabilizer plus the RSS.
+- ``contact="steady"``: about the constant-curvature state a constant RSS force
+  leads to (`bpm_jax.steady_state`); the contact force perturbation is the contact
+  solve's implicit tangent there (radially held, sliding along the curved wall).
+
+Gravity is linearised about `inclination` (its factor sin⟨Θ⟩_(1) becomes
+cos(inclination) times the plane-2 chord perturbation). ``s = 0`` is always a root
+(a rigid rotation of the whole hole); it is reported and excluded from stability.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._bha import bha_statics, contact_compliance
+from ._params import Params
+
+__all__ = ["contact_tangent", "characteristic_matrix", "linear_stability", "critical_eta_pi", "StabilityResult", "HopfPoint"]
+
+_CONTACTS = ("ideal", "free", "steady")
+
+
+def _check_contact(contact):
+    if contact not in _CONTACTS:
+        raise ValueError(f"contact must be one of {_CONTACTS}, got {contact!r}")
+
+
+def _rot(a, x):
+    return jnp.stack([jnp.cos(a) * x[0] - jnp.sin(a) * x[1], jnp.sin(a) * x[0] + jnp.cos(a) * x[1]])
+
+
+def contact_tangent(params: Params, rss_force, inclination=0.0):
+    """Tangent ``∂F/∂q`` (shape (m, 2, m, 2)) of the contact forces at the steady state
+    that the constant `rss_force` leads to, from the contact solve's implicit JVP: on
+    the wall it holds the stabilizer radially and lets it slide with the wall
+    curvature's tangential stiffness; a floating stabilizer has zero tangent."""
+    from ._contact import solve_contact
+    from ._steady import steady_state
+
+    ss = steady_state(params, rss_force, inclination)
+    C = jnp.asarray(contact_compliance(params.segments))
+    R = params.clearances()
+    q_ss = ss.stabilizer_offset - jnp.einsum("ij,jp->ip", C, ss.contact_force)
+    return jax.jacfwd(lambda q: solve_contact(q, C, R, ss.contact_force))(q_ss)
+
+
+def characteristic_matrix(params: Params, s, contact: str = "ideal", inclination=0.0, rss_force=None,
+                          tangent=None):
+    """``Δ(s)`` (4 × 4 complex) acting on ``(v2, v3, w2, w3)``; ``det Δ(s) = 0`` at roots.
+
+    For ``contact="steady"`` give the constant `rss_force` (or a precomputed
+    `tangent` from `contact_tangent`).
+    """
+    _check_contact(contact)
+    if contact == "steady" and tangent is None:
+        if rss_force is None:
+            raise ValueError('contact="steady" needs rss_force (the constant RSS force of the steady state)')
+        tangent = contact_tangent(params, rss_force, inclination)
+    seg = np.asarray(params.segments)
+    sk = np.concatenate([[0.0], np.cumsum(seg)])
+    m = len(seg) - 1
+    s = jnp.asarray(s, dtype=complex)
+    small = jnp.abs(s) < 1e-12
+    s_safe = jnp.where(small, 1.0, s)
+    phi = jnp.where(small, 1.0, (jnp.exp(-s_safe * sk[:-1]) - jnp.exp(-s_safe * sk[1:])) / (s_safe * seg))
+    C = jnp.asarray(contact_compliance(params.segments), dtype=complex)
+    zf = jnp.zeros((m, 2), dtype=complex)
+    zr = jnp.zeros((2,), dtype=complex)
+    cols = []
+    for j in range(4):
+        u = jnp.zeros(4, dtype=complex).at[j].set(1.0)
+        v, w = u[:2], u[2:]
+        g = phi[:, None] * v[None, :] - w[None, :]
+        load = jnp.stack([-params.weight * jnp.cos(inclination) * phi[0] * v[0], 0.0 * v[0]])
+        free = bha_statics(params.segments, g, zr, params.rss_position, load, zf)
+        if contact == "ideal" and m:
+            fc = -jnp.linalg.solve(C, free.deflection)
+        elif contact == "steady" and m:
+            T = jnp.asarray(tangent, dtype=complex)
+            fc = jnp.einsum("iajb,jb->ia", T, free.deflection)
+        else:
+            fc = zf
+        r = bha_statics(params.segments, g, zr, params.rss_position, load, fc)
+        rate = s * w + _rot(params.flip, r.bit_moment) / (params.eta_pi * params.epsilon)
+        direction = v - w + _rot(params.walk, r.bit_force) / params.eta_pi
+        cols.append(jnp.concatenate([rate, direction]))
+    return jnp.stack(cols, axis=1)
+
+
+def _det(params, s, contact, inclination, tangent=None):
+    return jnp.linalg.det(characteristic_matrix(params, s, contact, inclination, tangent=tangent))
+
+
+def _newton_roots(params, starts, contact, inclination, iterations, tangent):
+    f = lambda s: _det(params, s, contact, inclination, tangent)
+    df = jax.grad(f, holomorphic=True)
+
+    def one(s):
+        def body(_, s):
+            step = f(s) / df(s)
+            return jnp.where(jnp.isfinite(step), s - step, s)
+
+        return jax.lax.fori_loop(0, iterations, body, s)
+
+    return jax.vmap(one)(starts)
+
+
+def _sigma_min(params, s, contact, inclination, tangent=None):
+    return jnp.linalg.svd(characteristic_matrix(params, s, contact, inclination, tangent=tangent),
+                          compute_uv=False)[-1]
+
+
+class StabilityResult(NamedTuple):
+    """Rightmost non-zero characteristic roots (per unit ℓ1), sorted by real part.
+
+    `residuals` are the smallest singular values of Δ(s) at each root;
+    `zero_root_residual` that at s = 0 (the structural rigid-rotation root);
+    `stable` is True when every reported root has a negative real part.
+    """
+
+    roots: np.ndarray
+    residuals: np.ndarray
+    zero_root_residual: float
+    stable: bool
+
+
+def _default_starts(re=(-6.0, 2.0), im_max=40.0):
+    r = np.linspace(re[0], re[1], 9)
+    i = np.concatenate([-np.linspace(0.3, im_max, 24), np.linspace(0.3, im_max, 24)])
+    return (r[:, None] + 1j * i[None, :]).ravel()
+
+
+def linear_stability(params: Params, contact: str = "ideal", rss=None, *, n_roots: int = 6, inclination=0.0,
+                     starts=None, iterations: int = 60) -> StabilityResult:
+    """Rightmost characteristic roots for a fixed contact set (host-side helper).
+
+    Newton's method on ``det Δ(s)`` from a grid of starting points in the complex
+    plane (by default Re s ∈ [−6, 2], |Im s| ≤ 40); converged, distinct, non-zero
+    roots are returned with the smallest singular value of Δ at each.
+    ``contact="steady"`` linearises about the constant-curvature state of the
+    constant RSS force `rss` (2,), with the contact tangent from the NCP's JVP.
+    """
+    _check_contact(contact)
+    starts = _default_starts() if starts is None else np.asarray(starts, dtype=complex)
+    with jax.enable_x64(True):
+        tangent = None
+        if contact == "steady":
+            if rss is None:
+                raise ValueError('contact="steady" needs rss (the constant RSS force of the steady state)')
+            tangent = contact_tangent(params, jnp.asarray(rss, dtype=float), inclination)
+        roots = np.asarray(jax.jit(_newton_roots, static_argnums=(2, 4))(params, jnp.asarray(starts), contact,
+                                                                        inclination, iterations, tangent))
+        sig = jax.jit(jax.vmap(lambda s: _sigma_min(params, s, contact, inclination, tangent)))
+        res = np.asarray(sig(jnp.asarray(roots)))
+        zero = float(_sigma_min(params, 0.0, contact, inclination, tangent))
+    keep = np.isfinite(roots) & (res < 1e-8) & (np.abs(roots) > 1e-6)
+    roots, res = roots[keep], res[keep]
+    # rightmost first; a conjugate-like pair is ordered by imaginary part (positive first)
+    order = np.lexsort((-roots.imag, -np.round(roots.real, 9)))
+    uniq, ures = [], []
+    for r, e in zip(roots[order], res[order]):
+        if not any(abs(r - u) < 1e-7 * max(1.0, abs(r)) for u in uniq):
+            uniq.append(r)
+            ures.append(e)
+        if len(uniq) == n_roots:
+            break
+    uniq = np.array(uniq)
+    return StabilityResult(uniq, np.array(ures), zero, bool(np.all(uniq.real < 0)) if len(uniq) else True)
+
+
+class HopfPoint(NamedTuple):
+    """Critical ηΠ where a root pair crosses the imaginary axis, its frequency ω (per
+    unit ℓ1), the pitch 2π/ω (units of ℓ1) and the residual |det Δ(iω)|."""
+
+    eta_pi: jax.Array
+    omega: jax.Array
+    pitch: jax.Array
+    residual: jax.Array
+
+
+def critical_eta_pi(params: Params, contact: str = "ideal", rss=None, *, guess=(0.15, 4.7), inclination=0.0,
+                    iterations: int = 30) -> HopfPoint:
+    """Hopf point: solve ``det Δ(iω; ηΠ) = 0`` for real ``(ηΠ, ω)`` by Newton's method.
+
+    Jittable and vmappable over the other parameters (ε, Δ, walk, flip, weight,
+    segment values through `params`). `guess` = (ηΠ, ω) starts the iteration (the
+    benchmark's crossing by default); continue from a neighbour when sweeping. The
+    ηΠ of `params` is ignored. Multiply `pitch` by ℓ1 for metres. For
+    ``contact="steady"`` the steady state of the constant force `rss` is recomputed
+    at each ηΠ.
+    """
+    _check_contact(contact)
+    if contact == "steady" and rss is None:
+        raise ValueError('contact="steady" needs rss (the constant RSS force of the steady state)')
+
+    def F(x):
+        # x is traced here, so replace() does not validate it
+        p = params.replace(eta_pi=x[0])
+        tangent = contact_tangent(p, rss, inclination) if contact == "steady" else None
+        d = _det(p, 1j * x[1], contact, inclination, tangent)
+        return jnp.stack([d.real, d.imag])
+
+    def body(_, x):
+        step = jnp.linalg.solve(jax.jacfwd(F)(x), F(x))
+        return jnp.where(jnp.all(jnp.isfinite(step)), x - step, x)
+
+    x = jax.lax.fori_loop(0, iterations, body, jnp.asarray(guess, dtype=jnp.result_type(float)))
+    r = jnp.max(jnp.abs(F(x)))
+    return HopfPoint(x[0], jnp.abs(x[1]), 2 * jnp.pi / jnp.abs(x[1]), r)

@@ -1,0 +1,95 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import bpm_jax as bpm
+
+
+def bench(eta_pi=0.2, **kw):
+    base = dict(segments=(1.0, 1.0), rss_position=1 / 6, eta_pi=eta_pi, epsilon=0.1, weight=0.0, clearance=0.0)
+    base.update(kw)
+    return bpm.Params(**base)
+
+
+def test_benchmark_hopf_matches_seed_and_simulation():
+    h = jax.jit(bpm.critical_eta_pi)(bench())
+    assert float(h.eta_pi) == pytest.approx(0.147, abs=1e-3)  # seed §3.1
+    assert float(h.residual) < 1e-12
+    assert float(h.pitch) == pytest.approx(2 * np.pi / float(h.omega))
+    # the rightmost pair sits on the imaginary axis there, left of it above, right below
+    at = bpm.linear_stability(bench(float(h.eta_pi)))
+    assert abs(at.roots[0].real) < 1e-9 and abs(abs(at.roots[0].imag) - float(h.omega)) < 1e-8
+    assert bpm.linear_stability(bench(float(h.eta_pi) + 0.01)).stable
+    assert not bpm.linear_stability(bench(float(h.eta_pi) - 0.01)).stable
+
+
+def test_rightmost_root_matches_simulated_decay_and_period():
+    p = bench(0.2)
+    r = bpm.linear_stability(p)
+    s0 = r.roots[0]
+    assert r.residuals[0] < 1e-10 and r.zero_root_residual < 1e-12
+    tr = bpm.simulate(p, bpm.rss_step(1.0, (2e-2, 0.0)), 40.0, 100)
+    xi = np.asarray(tr.xi)
+    t = np.asarray(tr.bit_tilt[:, 0])
+    sel = xi > 8
+    x, y = xi[sel], t[sel] - t[sel][-200:].mean()
+    i = np.where((y[1:-1] > y[:-2]) & (y[1:-1] > y[2:]))[0] + 1
+    period = np.diff(x[i]).mean()
+    rate = np.polyfit(x[i], np.log(np.abs(y[i])), 1)[0]
+    assert period == pytest.approx(2 * np.pi / abs(s0.imag), rel=2e-3)
+    assert rate == pytest.approx(s0.real, rel=3e-2)
+
+
+def test_free_contact_is_the_one_stabilizer_bha_rescaled():
+    # floating middle stabilizer: the BHA is a one-span BHA of length 2ℓ1. Rescaling by
+    # ℓ1' = 2ℓ1 gives Δ' = Δ/2, F*' = F*/4 so ηΠ' = 4ηΠ, χ' = χ/4 so ε' = ε/4, s' = 2s.
+    p = bench(0.3, walk=0.1, flip=-0.2)
+    q = bpm.Params(segments=(1.0,), rss_position=1 / 12, eta_pi=1.2, epsilon=0.025, walk=0.1, flip=-0.2, clearance=())
+    a = bpm.linear_stability(p, "free", n_roots=3).roots
+    b = bpm.linear_stability(q, "ideal", n_roots=3).roots
+    np.testing.assert_allclose(2 * a, b, rtol=1e-8)
+
+
+def test_critical_eta_pi_vmaps_over_other_parameters():
+    eps = jnp.array([0.08, 0.1, 0.12])
+    f = jax.jit(jax.vmap(lambda e: bpm.critical_eta_pi(bench(epsilon=e)).eta_pi))
+    batched = np.asarray(f(eps))
+    for i, e in enumerate(eps):
+        assert batched[i] == pytest.approx(float(bpm.critical_eta_pi(bench(epsilon=float(e))).eta_pi), rel=1e-12)
+    assert np.all(np.diff(batched) < 0)  # a stiffer bit (larger ε) is stable to smaller ηΠ
+
+
+def test_bad_contact_raises():
+    with pytest.raises(ValueError, match="contact must be one of"):
+        bpm.linear_stability(bench(), "sticky")
+    with pytest.raises(ValueError, match="needs rss"):
+        bpm.linear_stability(bench(), "steady")
+
+
+def test_steady_contact_linearisation_matches_simulated_sliding_mode():
+    # stabilizer held on the wall by a constant plane-2 force; a small plane-3 kick excites
+    # the sliding (tangential) mode, stiffened by the wall curvature: neither ideal nor free
+    p = bench(0.3, clearance=1e-3)
+    F = (2e-2, 0.0)
+    steady = bpm.linear_stability(p, "steady", F).roots
+    ideal = bpm.linear_stability(p, "ideal").roots
+    free = bpm.linear_stability(p, "free").roots
+    sliding = [r for r in steady if np.min(np.abs(r - ideal)) > 1e-6][0]
+    spu = 100
+    f = np.zeros((60 * spu, 2))
+    f[:, 0] = F[0]
+    f[30 * spu: 31 * spu, 1] = 2e-4
+    tr = bpm.simulate(p, jnp.asarray(f), 60.0, spu)
+    assert np.all(np.linalg.norm(np.asarray(tr.contact_force[5 * spu:, 0]), axis=-1) > 0)  # always on the wall
+    xi = np.asarray(tr.xi)
+    t = np.asarray(tr.bit_tilt[:, 1])
+    sel = xi > 33
+    x, y = xi[sel], t[sel] - t[sel][-300:].mean()
+    i = (np.where((y[1:-1] > y[:-2]) & (y[1:-1] > y[2:]))[0] + 1)[:10]
+    period = np.diff(x[i]).mean()
+    rate = np.polyfit(x[i], np.log(np.abs(y[i])), 1)[0]
+    assert period == pytest.approx(2 * np.pi / abs(sliding.imag), rel=1.5e-3)
+    assert abs(period - 2 * np.pi / abs(ideal[0].imag)) > 5e-3  # distinguishable from ideal
+    assert abs(free[0].real - rate) > 0.3  # and far from free
+    assert rate == pytest.approx(sliding.real, rel=3e-2)
