@@ -13,7 +13,7 @@ import numpy as np
 
 from ._actuation import RssSchedule, per_step_forces
 from ._params import Params, _values
-from ._step import StepOutput, _model, _step, init_state, make_grid
+from ._step import StepOutput, _as_direction, _model, _step, init_state, make_grid
 
 __all__ = ["Trajectory", "simulate", "DEFAULT_STEPS_PER_UNIT"]
 
@@ -128,13 +128,9 @@ def simulate(
         v = _values(rss)
         if v is not None and not np.all(np.isfinite(v)):
             raise ValueError("rss forces contain a non-finite value")
-    for name, v in (("initial_inclination", initial_inclination), ("initial_bit_inclination", initial_bit_inclination)):
-        vals = _values(v) if v is not None else None
-        if vals is not None:
-            if not np.all(np.isfinite(vals)):
-                raise ValueError(f"{name} = {vals.tolist()!r} is not finite (initial direction)")
-            if vals.shape not in ((), (2,)):
-                raise ValueError(f"{name} must be a scalar inclination or a (2,) pair, got shape {vals.shape}")
+    for v in (initial_inclination, initial_bit_inclination):
+        if v is not None:
+            _as_direction(v, dtype)  # validates concrete values (finite, scalar or (2,))
     init = (initial_inclination, initial_bit_inclination)
     return _simulate(params, rss, init, grid, N, dtype)
 

@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._bha import bha_statics, contact_compliance
+from ._bit import bit_rate, hole_direction
 from ._params import Params
 
 __all__ = ["contact_tangent", "characteristic_matrix", "linear_stability", "critical_eta_pi", "StabilityResult", "HopfPoint"]
@@ -40,10 +41,6 @@ _CONTACTS = ("ideal", "free", "steady")
 def _check_contact(contact):
     if contact not in _CONTACTS:
         raise ValueError(f"contact must be one of {_CONTACTS}, got {contact!r}")
-
-
-def _rot(a, x):
-    return jnp.stack([jnp.cos(a) * x[0] - jnp.sin(a) * x[1], jnp.sin(a) * x[0] + jnp.cos(a) * x[1]])
 
 
 def contact_tangent(params: Params, rss_force, inclination=0.0):
@@ -98,8 +95,9 @@ def characteristic_matrix(params: Params, s, contact: str = "ideal", inclination
         else:
             fc = zf
         r = bha_statics(params.segments, g, zr, params.rss_position, load, fc)
-        rate = s * w + _rot(params.flip, r.bit_moment) / (params.eta_pi * params.epsilon)
-        direction = v - w + _rot(params.walk, r.bit_force) / params.eta_pi
+        # the bit law of the simulator, applied to the exponential ansatz
+        rate = s * w - bit_rate(r.bit_moment, params.eta_pi, params.epsilon, params.flip)
+        direction = v - hole_direction(w, r.bit_force, params.eta_pi, params.walk)
         cols.append(jnp.concatenate([rate, direction]))
     return jnp.stack(cols, axis=1)
 
