@@ -32,6 +32,9 @@ from ._stability import linear_stability as linear_stability
 from ._steady import SteadyState as SteadyState
 from ._steady import steady_state as steady_state
 from ._step import State as State
+from ._sweep import STATUS as STATUS
+from ._sweep import SweepResult as SweepResult
+from ._sweep import sweep as sweep
 from ._step import StepOutput as StepOutput
 from ._step import init_state as init_state
 from ._step import observe as observe

@@ -1,0 +1,148 @@
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+import bpm_jax as bpm
+
+STEP = bpm.rss_step(1.0, (2e-2, 0.0))
+
+
+def bench(eta_pi=0.2, **kw):
+    base = dict(segments=(1.0, 1.0), rss_position=1 / 6, eta_pi=eta_pi, epsilon=0.1, weight=0.0, clearance=0.0)
+    base.update(kw)
+    return bpm.Params(**base)
+
+
+def test_metrics_equal_reductions_of_the_simulated_trajectory():
+    # the on-the-fly reductions against the same quantities computed from simulate()
+    cases = [bench(0.2, clearance=1e-2, weight=2.45e-3), bench(0.35, clearance=3e-3, walk=0.1),
+             bench(0.5, clearance=0.05)]
+    L, spu, w = 12.0, 50, 3.0
+    r = bpm.sweep(cases, STEP, L, spu, window=w)
+    assert r.shape == (3,)
+    for i, p in enumerate(cases):
+        tr = bpm.simulate(p, STEP, L, spu)
+        Theta = np.asarray(tr.hole_direction)
+        psi = np.asarray(tr.bit_tilt)
+        F = np.linalg.norm(np.asarray(tr.contact_force)[:, 0], axis=-1)
+        N, nw = int(L * spu), int(w * spu)
+        np.testing.assert_allclose(r.final_direction[i], Theta[-1], rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(r.final_tilt[i], psi[-1], rtol=1e-12, atol=1e-15)
+        assert r.contact_fraction[i, 0] == pytest.approx(np.mean(F[:N] > 0))
+        assert r.max_contact_force[i, 0] == pytest.approx(F[:N].max(), rel=1e-12)
+        assert r.ncp_residual_max[i] == pytest.approx(np.asarray(tr.ncp_residual)[:N].max(), abs=1e-15)
+        x = np.asarray(tr.xi)[N - nw:N]
+        for pl in range(2):
+            slope = np.polyfit(x, Theta[N - nw:N, pl], 1)[0]
+            assert r.curvature[i, pl] == pytest.approx(slope, rel=1e-7, abs=1e-12)
+        seg = psi[N - nw:N]
+        assert r.amplitude[i] == pytest.approx(np.max((seg.max(0) - seg.min(0)) / 2), rel=1e-12)
+        rate = np.linalg.norm(np.diff(psi[:N], axis=0), axis=-1) * spu  # rate at step j uses j-1, j
+        d1, d2 = rate[N - 2 * nw - 1:N - nw - 1].max(), rate[N - nw - 1:N - 1].max()
+        assert r.growth_rate[i] == pytest.approx(np.log(d2 / d1) / w, rel=1e-9)
+    assert not r.blew_up.any()
+
+
+@pytest.mark.parametrize("eta_pi", [0.16, 0.25])
+def test_growth_rate_matches_rightmost_root(eta_pi):
+    # ideal stabilizer, no gravity: the model is linear, the envelope rate is Re s
+    r = bpm.sweep(bench(eta_pi), STEP, 40.0, 50, window=10.0)
+    s0 = bpm.linear_stability(bench(eta_pi)).roots[0]
+    assert r.shape == () and r.growth_rate.shape == () and r.curvature.shape == (2,)
+    assert float(r.growth_rate) == pytest.approx(s0.real, rel=0.05, abs=3e-3)
+    assert r.status_names() == "decaying" and r.stable
+
+
+def test_grid_status_across_the_hopf_point_and_steady_curvature():
+    e = np.array([0.12, 0.2, 0.4])
+    r = bpm.sweep(bench(), STEP, 40.0, 25, grid={"eta_pi": e, "clearance": [0.0, 1e-2]}, window=8.0)
+    assert r.shape == (3, 2) and r.cases["eta_pi"].shape == (3, 2) and r.cases["clearance"].shape == (3, 2, 1)
+    np.testing.assert_array_equal(r.cases["eta_pi"][:, 1], e)
+    names = r.status_names()
+    assert names[0, 0] == "growing" and names[2, 0] in ("decaying", "settled")
+    assert r.growth_rate[0, 0] > 0 > r.growth_rate[1, 0]
+    # once settled, the curvature is the steady state's (ideal and non-ideal)
+    for j, c in enumerate([0.0, 1e-2]):
+        ss = bpm.steady_state(bench(0.4, clearance=c), np.array([2e-2, 0.0]))
+        np.testing.assert_allclose(r.curvature[2, j], np.asarray(ss.curvature), rtol=1e-6, atol=1e-10)
+
+
+def test_blow_up_is_flagged_without_nan():
+    r = bpm.sweep([bench(0.03), bench(0.5)], STEP, 60.0, 25, window=10.0)
+    assert r.blew_up.tolist() == [True, False]
+    assert r.status_names()[0] == "blew_up" and r.stable[1]
+    assert 10.0 < r.blowup_at[0] < 60.0 and r.blowup_at[1] == 60.0
+    for f in ("curvature", "final_direction", "final_tilt", "growth_rate", "amplitude", "max_contact_force",
+              "ncp_residual_max", "contact_fraction", "blowup_at"):
+        assert np.all(np.isfinite(getattr(r, f))), f
+
+
+def test_chunking_padding_and_input_forms_agree():
+    e = np.linspace(0.15, 0.5, 5)
+    c = np.array([0.0, 4e-3, 1e-2])
+    ref = bpm.sweep(bench(), STEP, 8.0, 25, grid={"eta_pi": e, "clearance": c}, chunk_size=64)
+    calls = []
+    small = bpm.sweep(bench(), STEP, 8.0, 25, grid={"eta_pi": e, "clearance": c}, chunk_size=4,
+                      progress=lambda d, t: calls.append((d, t)))
+    assert calls == [(4, 15), (8, 15), (12, 15), (15, 15)]
+    E, Cl = np.meshgrid(e, c, indexing="ij")
+    batched = bpm.sweep(bench(eta_pi=E.ravel(), clearance=Cl.reshape(-1, 1)), STEP, 8.0, 25, chunk_size=7)
+    listed = bpm.sweep([bench(float(a), clearance=float(b)) for a, b in zip(E.ravel(), Cl.ravel())], STEP, 8.0, 25)
+    for f in ("curvature", "growth_rate", "final_direction", "contact_fraction", "max_contact_force", "status"):
+        a = getattr(ref, f)
+        np.testing.assert_array_equal(getattr(small, f), a)
+        np.testing.assert_allclose(getattr(batched, f).reshape(a.shape), a, rtol=1e-13, atol=1e-300)
+        np.testing.assert_allclose(getattr(listed, f).reshape(a.shape), a, rtol=1e-13, atol=1e-300)
+
+
+def test_bad_input_is_rejected_before_compiling():
+    with pytest.raises(ValueError, match="not a Params leaf"):
+        bpm.sweep(bench(), STEP, 8.0, 25, grid={"eta": [0.1]})
+    with pytest.raises(ValueError, match="eta_pi"):
+        bpm.sweep(bench(), STEP, 8.0, 25, grid={"eta_pi": [0.2, -0.1]})
+    with pytest.raises(ValueError, match="window"):
+        bpm.sweep(bench(), STEP, 8.0, 25, window=5.0)
+    with pytest.raises(ValueError, match="same segments"):
+        bpm.sweep([bench(), bpm.Params(segments=(1.0,), clearance=())], STEP, 8.0, 25)
+    with pytest.raises(ValueError, match="chunk_size"):
+        bpm.sweep(bench(), STEP, 8.0, 25, chunk_size=0)
+    with pytest.raises(ValueError, match="no non-ideal"):
+        bpm.sweep(bpm.Params(segments=(1.0,), clearance=()), STEP, 8.0, 25, grid={"clearance": [0.1]})
+
+
+_SHARDED = textwrap.dedent(
+    """
+    import json, sys
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+    import bpm_jax as bpm
+    p = bpm.Params(segments=(1.0, 1.0), rss_position=1 / 6, eta_pi=0.2, epsilon=0.1, weight=2.45e-3, clearance=0.0)
+    grid = {"eta_pi": np.linspace(0.12, 0.5, 5), "clearance": [0.0, 5e-3, 1e-2]}
+    rss = bpm.rss_step(1.0, (2e-2, 0.0))
+    out = {}
+    for name, devs in (("all", jax.devices()), ("one", jax.devices()[:1])):
+        r = bpm.sweep(p, rss, 8.0, 25, grid=grid, chunk_size=4, devices=devs)
+        out[name] = {f: getattr(r, f).tolist() for f in ("curvature", "growth_rate", "contact_fraction", "status")}
+    out["n_devices"] = len(jax.devices())
+    print(json.dumps(out))
+    """
+)
+
+
+def test_sharded_sweep_equals_single_device():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
+    proc = subprocess.run([sys.executable, "-c", _SHARDED], env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["n_devices"] == 2
+    for f in ("curvature", "growth_rate", "contact_fraction", "status"):
+        # per-shard code is compiled for a smaller batch: equal up to rounding
+        np.testing.assert_allclose(out["all"][f], out["one"][f], rtol=1e-9, atol=1e-14)
