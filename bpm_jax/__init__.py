@@ -28,6 +28,7 @@ from ._stability import StabilityResult as StabilityResult
 from ._stability import characteristic_matrix as characteristic_matrix
 from ._stability import contact_tangent as contact_tangent
 from ._stability import critical_eta_pi as critical_eta_pi
+from ._stability import generator_matrix as generator_matrix
 from ._stability import linear_stability as linear_stability
 from ._steady import SteadyState as SteadyState
 from ._steady import steady_state as steady_state

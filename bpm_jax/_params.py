@@ -217,6 +217,14 @@ class Params:
         """Copy with some fields changed (validated like the constructor)."""
         return dataclasses.replace(self, **changes)
 
+    def _replace_unchecked(self, **changes) -> "Params":
+        # internal: a copy with leaves swapped and no validation (for values an
+        # iteration produces, which may stray out of range before it converges)
+        obj = object.__new__(type(self))
+        for f in dataclasses.fields(self):
+            object.__setattr__(obj, f.name, changes.get(f.name, getattr(self, f.name)))
+        return obj
+
 
 register_validated_pytree(
     Params,

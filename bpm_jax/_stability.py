@@ -23,6 +23,7 @@ cos(inclination) times the plane-2 chord perturbation). ``s = 0`` is always a ro
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -33,7 +34,7 @@ from ._bha import bha_statics, contact_compliance
 from ._bit import bit_rate, hole_direction
 from ._params import Params
 
-__all__ = ["contact_tangent", "characteristic_matrix", "linear_stability", "critical_eta_pi", "StabilityResult", "HopfPoint"]
+__all__ = ["contact_tangent", "characteristic_matrix", "generator_matrix", "linear_stability", "critical_eta_pi", "StabilityResult", "HopfPoint"]
 
 _CONTACTS = ("ideal", "free", "steady")
 
@@ -72,34 +73,40 @@ def characteristic_matrix(params: Params, s, contact: str = "ideal", inclination
         tangent = contact_tangent(params, rss_force, inclination)
     seg = np.asarray(params.segments)
     sk = np.concatenate([[0.0], np.cumsum(seg)])
-    m = len(seg) - 1
     s = jnp.asarray(s, dtype=complex)
     small = jnp.abs(s) < 1e-12
     s_safe = jnp.where(small, 1.0, s)
     phi = jnp.where(small, 1.0, (jnp.exp(-s_safe * sk[:-1]) - jnp.exp(-s_safe * sk[1:])) / (s_safe * seg))
-    C = jnp.asarray(contact_compliance(params.segments), dtype=complex)
-    zf = jnp.zeros((m, 2), dtype=complex)
-    zr = jnp.zeros((2,), dtype=complex)
     cols = []
     for j in range(4):
         u = jnp.zeros(4, dtype=complex).at[j].set(1.0)
         v, w = u[:2], u[2:]
-        g = phi[:, None] * v[None, :] - w[None, :]
-        load = jnp.stack([-params.weight * jnp.cos(inclination) * phi[0] * v[0], 0.0 * v[0]])
-        free = bha_statics(params.segments, g, zr, params.rss_position, load, zf)
-        if contact == "ideal" and m:
-            fc = -jnp.linalg.solve(C, free.deflection)
-        elif contact == "steady" and m:
-            T = jnp.asarray(tangent, dtype=complex)
-            fc = jnp.einsum("iajb,jb->ia", T, free.deflection)
-        else:
-            fc = zf
-        r = bha_statics(params.segments, g, zr, params.rss_position, load, fc)
-        # the bit law of the simulator, applied to the exponential ansatz
-        rate = s * w - bit_rate(r.bit_moment, params.eta_pi, params.epsilon, params.flip)
-        direction = v - hole_direction(w, r.bit_force, params.eta_pi, params.walk)
-        cols.append(jnp.concatenate([rate, direction]))
+        rate, direction = _linear_law(params, phi[:, None] * v[None, :], w, contact, inclination, tangent)
+        cols.append(jnp.concatenate([s * w - rate, v - direction]))
     return jnp.stack(cols, axis=1)
+
+
+def _linear_law(params, chords, w, contact, inclination, tangent):
+    """Linearised bit law for chord-mean perturbations `chords` (n, 2) and bit
+    perturbation `w` (2,): returns (dθ0/dξ, Θ0), both linear in the inputs."""
+    m = params.n_nonideal
+    dt = chords.dtype
+    C = jnp.asarray(contact_compliance(params.segments), dtype=dt)
+    zf = jnp.zeros((m, 2), dtype=dt)
+    zr = jnp.zeros((2,), dtype=dt)
+    g = chords - w[None, :]
+    load = jnp.stack([-params.weight * jnp.cos(inclination) * chords[0, 0], 0.0 * chords[0, 0]])
+    free = bha_statics(params.segments, g, zr, params.rss_position, load, zf)
+    if contact == "ideal" and m:
+        fc = -jnp.linalg.solve(C, free.deflection)
+    elif contact == "steady" and m:
+        fc = jnp.einsum("iajb,jb->ia", jnp.asarray(tangent, dtype=dt), free.deflection)
+    else:
+        fc = zf
+    r = bha_statics(params.segments, g, zr, params.rss_position, load, fc)
+    # the bit law of the simulator
+    rate = bit_rate(r.bit_moment, params.eta_pi, params.epsilon, params.flip)
+    return rate, hole_direction(w, r.bit_force, params.eta_pi, params.walk)
 
 
 def _det(params, s, contact, inclination, tangent=None):
@@ -125,6 +132,96 @@ def _sigma_min(params, s, contact, inclination, tangent=None):
                           compute_uv=False)[-1]
 
 
+def _dde_matrices(params, contact, inclination, tangent):
+    """Point-delay form of the linearised model.
+
+    With ``Y = ∫ Θ0 dξ`` the chord means are point differences
+    ``⟨Θ⟩_(k) = (Y(ξ − s̃_{k−1}) − Y(ξ − s̃_k))/λ_(k)``, so ``x = (θ0, Y)`` obeys
+    ``x' = Σ_k A_k x(ξ − s̃_k)`` (k = 0..n, s̃_0 = 0). Returns ``A`` (n+1, 4, 4).
+    The extra root s = 0 of this form (Y + const) adds to the rigid rotation.
+    """
+    n = params.n_stabilizers
+    seg = jnp.asarray(params.segments)
+    dt = jnp.result_type(float)
+
+    def rhs(theta0, Y):
+        chords = (Y[:-1] - Y[1:]) / seg[:, None]
+        rate, Theta = _linear_law(params, chords, theta0, contact, inclination, tangent)
+        return jnp.concatenate([rate, Theta])
+
+    z2, zY = jnp.zeros(2, dt), jnp.zeros((n + 1, 2), dt)
+    Jt = jax.jacfwd(rhs, 0)(z2, zY)  # (4, 2)
+    JY = jax.jacfwd(rhs, 1)(z2, zY)  # (4, n+1, 2)
+    A = jnp.zeros((n + 1, 4, 4), dt)
+    A = A.at[0, :, :2].set(Jt)
+    return A.at[:, :, 2:].set(jnp.moveaxis(JY, 1, 0))
+
+
+def _chebyshev(M: int, tau: float, lags):
+    """Nodes on [−τ, 0] (node 0 at 0), differentiation matrix and the Lagrange
+    basis evaluated at ``−lag`` for each lag (numpy)."""
+    j = np.arange(M + 1)
+    t = np.cos(np.pi * j / M)
+    c = np.where((j == 0) | (j == M), 2.0, 1.0) * (-1.0) ** j
+    X = t[:, None] - t[None, :]
+    D = np.outer(c, 1 / c) / (X + np.eye(M + 1))
+    D -= np.diag(D.sum(axis=1))
+    nodes = tau * (t - 1) / 2
+    D *= 2 / tau
+    bw = (-1.0) ** j * np.where((j == 0) | (j == M), 0.5, 1.0)
+    L = np.zeros((len(lags), M + 1))
+    for k, lag in enumerate(lags):
+        d = -lag - nodes
+        hit = np.abs(d) < 1e-13 * max(tau, 1.0)
+        if hit.any():
+            L[k, np.argmax(hit)] = 1.0
+        else:
+            q = bw / d
+            L[k] = q / q.sum()
+    return nodes, D, L
+
+
+def generator_matrix(params: Params, contact: str = "ideal", *, inclination=0.0, tangent=None, order: int = 64):
+    """Chebyshev pseudospectral discretisation of the infinitesimal generator.
+
+    The state ``x = (θ0, Y)`` on the history interval [−λ, 0] is represented by its
+    values at ``order + 1`` Chebyshev points; the rows of node 0 carry the delay
+    equation, the others the derivative (the approach of TRACE-DDE). The
+    eigenvalues approximate the rightmost characteristic roots with spectral
+    accuracy (a double zero: the rigid rotation and ``Y`` + const). Returns a
+    real ``(4 (order + 1))²`` matrix.
+    """
+    A = _dde_matrices(params, contact, inclination, tangent)
+    lags = np.concatenate([[0.0], np.cumsum(params.segments)])
+    _, D, L = _chebyshev(order, float(lags[-1]), lags)
+    top = jnp.einsum("kab,kj->ajb", A, jnp.asarray(L, A.dtype)).reshape(4, -1)
+    rest = jnp.kron(jnp.asarray(D[1:], A.dtype), jnp.eye(4, dtype=A.dtype))
+    return jnp.concatenate([top, rest], axis=0)
+
+
+@jax.jit
+def _eigvals(G):
+    return jnp.linalg.eigvals(G)
+
+
+_generator_jit = jax.jit(generator_matrix, static_argnames=("contact", "order"))
+
+
+def _spectral_starts(params, contact, inclination, tangent, order, region):
+    G = _generator_jit(params, contact, inclination=inclination, tangent=tangent, order=order)
+    ev = np.asarray(_eigvals(G))
+    re_min, im_max = region
+    keep = np.isfinite(ev) & (ev.real > re_min) & (np.abs(ev.imag) < im_max)
+    ev = ev[keep]
+    # a fixed number of starts, so the Newton refinement compiles once per order
+    return np.concatenate([ev, np.full(G.shape[0] - ev.size, ev[0] if ev.size else 0.0)])
+
+
+@functools.partial(jax.jit, static_argnums=(2,))
+def _sigma_many(params, s, contact, inclination, tangent):
+    return jax.vmap(lambda z: _sigma_min(params, z, contact, inclination, tangent))(s)
+
+
 class StabilityResult(NamedTuple):
     """Rightmost non-zero characteristic roots (per unit ℓ1), sorted by real part.
 
@@ -146,28 +243,42 @@ def _default_starts(re=(-6.0, 2.0), im_max=40.0):
 
 
 def linear_stability(params: Params, contact: str = "ideal", rss=None, *, n_roots: int = 6, inclination=0.0,
-                     starts=None, iterations: int = 60) -> StabilityResult:
+                     method: str = "spectral", order: int = 64, region=(-8.0, 60.0), starts=None,
+                     iterations: int = 60) -> StabilityResult:
     """Rightmost characteristic roots for a fixed contact set (host-side helper).
 
-    Newton's method on ``det Δ(s)`` from a grid of starting points in the complex
-    plane (by default Re s ∈ [−6, 2], |Im s| ≤ 40); converged, distinct, non-zero
-    roots are returned with the smallest singular value of Δ at each.
-    ``contact="steady"`` linearises about the constant-curvature state of the
-    constant RSS force `rss` (2,), with the contact tangent from the NCP's JVP.
+    ``method="spectral"`` (default): the eigenvalues of the Chebyshev
+    discretisation of the infinitesimal generator (`generator_matrix`, `order`
+    nodes) inside `region` = (min Re s, max |Im s|) are refined by Newton's method
+    on ``det Δ(s)``, so no root in the region is missed. ``method="grid"``: Newton
+    from a grid of starts (Re s ∈ [−6, 2], |Im s| ≤ 40, or `starts`). Converged,
+    distinct, non-zero roots are returned with the smallest singular value of Δ at
+    each. ``contact="steady"`` linearises about the constant-curvature state of
+    the constant RSS force `rss` (2,), with the contact tangent from the NCP's JVP.
     """
     _check_contact(contact)
-    starts = _default_starts() if starts is None else np.asarray(starts, dtype=complex)
+    if method not in ("spectral", "grid"):
+        raise ValueError(f'method must be "spectral" or "grid", got {method!r}')
+    if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or order < 4:
+        raise ValueError(f"order must be an integer ≥ 4, got {order!r}")
     with jax.enable_x64(True):
         tangent = None
         if contact == "steady":
             if rss is None:
                 raise ValueError('contact="steady" needs rss (the constant RSS force of the steady state)')
             tangent = contact_tangent(params, jnp.asarray(rss, dtype=float), inclination)
+        if method == "spectral":
+            starts = _spectral_starts(params, contact, inclination, tangent, int(order), region)
+        elif starts is None:
+            starts = _default_starts()
+        starts = np.asarray(starts, dtype=complex)
+        if starts.size == 0:
+            zero = float(_sigma_many(params, jnp.zeros(1, complex), contact, inclination, tangent)[0])
+            return StabilityResult(np.zeros(0, complex), np.zeros(0), zero, True)
         roots = np.asarray(jax.jit(_newton_roots, static_argnums=(2, 4))(params, jnp.asarray(starts), contact,
                                                                         inclination, iterations, tangent))
-        sig = jax.jit(jax.vmap(lambda s: _sigma_min(params, s, contact, inclination, tangent)))
-        res = np.asarray(sig(jnp.asarray(roots)))
-        zero = float(_sigma_min(params, 0.0, contact, inclination, tangent))
+        res = np.asarray(_sigma_many(params, jnp.asarray(roots), contact, inclination, tangent))
+        zero = float(_sigma_many(params, jnp.zeros(1, complex), contact, inclination, tangent)[0])
     keep = np.isfinite(roots) & (res < 1e-8) & (np.abs(roots) > 1e-6)
     roots, res = roots[keep], res[keep]
     # rightmost first; a conjugate-like pair is ordered by imaginary part (positive first)
@@ -209,8 +320,7 @@ def critical_eta_pi(params: Params, contact: str = "ideal", rss=None, *, guess=(
         raise ValueError('contact="steady" needs rss (the constant RSS force of the steady state)')
 
     def F(x):
-        # x is traced here, so replace() does not validate it
-        p = params.replace(eta_pi=x[0])
+        p = params._replace_unchecked(eta_pi=x[0])
         tangent = contact_tangent(p, rss, inclination) if contact == "steady" else None
         d = _det(p, 1j * x[1], contact, inclination, tangent)
         return jnp.stack([d.real, d.imag])

@@ -93,3 +93,25 @@ def test_steady_contact_linearisation_matches_simulated_sliding_mode():
     assert abs(period - 2 * np.pi / abs(ideal[0].imag)) > 5e-3  # distinguishable from ideal
     assert abs(free[0].real - rate) > 0.3  # and far from free
     assert rate == pytest.approx(sliding.real, rel=3e-2)
+
+
+def test_pseudospectral_generator_converges_to_the_characteristic_roots():
+    p = bench(0.2, weight=2.45e-3)
+    ref = bpm.linear_stability(p, method="grid", n_roots=4).roots
+    errs = []
+    for M in (8, 16, 32):
+        ev = np.linalg.eigvals(np.asarray(bpm.generator_matrix(p, order=M)))
+        errs.append(max(np.min(np.abs(ev - r)) for r in ref))
+        # the rigid rotation and Y + const: a (split) double zero
+        assert np.sort(np.abs(ev))[1] < 1e-6
+    assert errs[0] > 1e3 * errs[1] > 0 and errs[2] < 1e-10  # spectral accuracy
+
+
+@pytest.mark.parametrize("contact", ["ideal", "free", "steady"])
+def test_spectral_and_grid_methods_find_the_same_rightmost_roots(contact):
+    q = bpm.Params(segments=(1.0, 0.5, 1.5), rss_position=0.2, eta_pi=0.3, epsilon=0.05, walk=0.2, flip=-0.1,
+                   weight=1e-3, clearance=(1e-3, 2e-3))
+    a = bpm.linear_stability(q, contact, rss=(1e-2, 3e-3), method="grid", n_roots=4)
+    b = bpm.linear_stability(q, contact, rss=(1e-2, 3e-3), n_roots=4)
+    np.testing.assert_allclose(b.roots, a.roots, rtol=1e-9, atol=1e-12)
+    assert np.all(b.residuals < 1e-10) and b.stable == a.stable
