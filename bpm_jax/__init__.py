@@ -30,6 +30,8 @@ from ._stability import contact_tangent as contact_tangent
 from ._stability import critical_eta_pi as critical_eta_pi
 from ._stability import generator_matrix as generator_matrix
 from ._stability import linear_stability as linear_stability
+from ._stability import StabilityBoundary as StabilityBoundary
+from ._stability import stability_boundary as stability_boundary
 from ._steady import SteadyState as SteadyState
 from ._steady import steady_state as steady_state
 from ._step import State as State

@@ -34,7 +34,7 @@ from ._bha import bha_statics, contact_compliance
 from ._bit import bit_rate, hole_direction
 from ._params import Params
 
-__all__ = ["contact_tangent", "characteristic_matrix", "generator_matrix", "linear_stability", "critical_eta_pi", "StabilityResult", "HopfPoint"]
+__all__ = ["contact_tangent", "characteristic_matrix", "generator_matrix", "stability_boundary", "StabilityBoundary", "linear_stability", "critical_eta_pi", "StabilityResult", "HopfPoint"]
 
 _CONTACTS = ("ideal", "free", "steady")
 
@@ -332,3 +332,92 @@ def critical_eta_pi(params: Params, contact: str = "ideal", rss=None, *, guess=(
     x = jax.lax.fori_loop(0, iterations, body, jnp.asarray(guess, dtype=jnp.result_type(float)))
     r = jnp.max(jnp.abs(F(x)))
     return HopfPoint(x[0], jnp.abs(x[1]), 2 * jnp.pi / jnp.abs(x[1]), r)
+
+
+@functools.partial(jax.jit, static_argnames=("contact", "order"))
+def _abscissa_batch(params, etas, contact, rss, inclination, order):
+    def one(e):
+        p = params._replace_unchecked(eta_pi=e)
+        tangent = contact_tangent(p, rss, inclination) if contact == "steady" else None
+        ev = jnp.linalg.eigvals(generator_matrix(p, contact, inclination=inclination, tangent=tangent, order=order))
+        nonzero = jnp.abs(ev) > 1e-5
+        re = jnp.where(nonzero, ev.real, -jnp.inf)
+        k = jnp.argmax(re)
+        return re[k], jnp.abs(ev[k].imag)
+
+    return jax.vmap(one)(etas)
+
+
+class StabilityBoundary(NamedTuple):
+    """Where the rightmost non-zero root crosses the imaginary axis along ηΠ.
+
+    - `onset`: the largest crossing at which stability is lost as ηΠ decreases
+      (stable just above it), i.e. the ηΠ* a designer wants to stay above; NaN when
+      there is none in the scanned range (``has_onset`` False).
+    - `omega`, `pitch`: frequency and pitch 2π/ω (ℓ1) at `onset` (NaN likewise).
+    - `crossings`, `crossing_omega`: every refined crossing in the range, and
+      `loses_stability` (True where the system is unstable just below).
+    - `eta_pi`, `abscissa`: the scan (ηΠ grid and max Re s of the non-zero roots).
+    """
+
+    onset: float
+    omega: float
+    pitch: float
+    has_onset: bool
+    crossings: np.ndarray
+    crossing_omega: np.ndarray
+    loses_stability: np.ndarray
+    eta_pi: np.ndarray
+    abscissa: np.ndarray
+
+
+def stability_boundary(params: Params, contact: str = "ideal", rss=None, *, eta_pi_range=(0.02, 2.0), n: int = 40,
+                       inclination=0.0, order: int = 32) -> StabilityBoundary:
+    """Scan the spectral abscissa over ηΠ and locate the Hopf crossings (host side).
+
+    The abscissa (max Re s over the non-zero eigenvalues of `generator_matrix`) is
+    evaluated on `n` log-spaced ηΠ in `eta_pi_range`; each sign change is refined
+    by `critical_eta_pi` started there, so no branch is missed within the range
+    (unlike `critical_eta_pi` alone, which follows the branch nearest its guess).
+    ``contact="steady"`` recomputes the steady state of the constant `rss` force
+    at every ηΠ (a stabilizer may be on the wall at one ηΠ and float at another).
+    """
+    _check_contact(contact)
+    lo, hi = (float(v) for v in eta_pi_range)
+    if not (0 < lo < hi and np.isfinite(hi)):
+        raise ValueError(f"eta_pi_range must be 0 < low < high, got {eta_pi_range!r}")
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
+        raise ValueError(f"n must be an integer ≥ 2, got {n!r}")
+    if contact == "steady" and rss is None:
+        raise ValueError('contact="steady" needs rss (the constant RSS force of the steady state)')
+    with jax.enable_x64(True):
+        etas = np.geomspace(lo, hi, int(n))
+        rss_a = None if rss is None else jnp.asarray(rss, dtype=float)
+        a, w = (np.asarray(x) for x in _abscissa_batch(params, jnp.asarray(etas), contact, rss_a,
+                                                         jnp.asarray(inclination, float), int(order)))
+        crossings, omegas, loses = [], [], []
+        for i in np.where(np.sign(a[:-1]) != np.sign(a[1:]))[0]:
+            # the crossing from the linear interpolation of the abscissa, then Newton
+            t = a[i] / (a[i] - a[i + 1])
+            guess = (etas[i] + t * (etas[i + 1] - etas[i]), 0.5 * (w[i] + w[i + 1]))
+            h = _critical_jit(params, contact, rss_a, jnp.asarray(guess), jnp.asarray(inclination, float))
+            e_c, om, res = float(h.eta_pi), float(h.omega), float(h.residual)
+            if not (np.isfinite(e_c) and etas[i] * 0.8 <= e_c <= etas[i + 1] * 1.25 and res < 1e-8):
+                # Newton left the bracket (e.g. a real root crossing): keep the interpolated point
+                e_c, om = float(guess[0]), float(guess[1])
+            crossings.append(e_c)
+            omegas.append(om)
+            loses.append(bool(a[i] > 0 > a[i + 1]))
+    crossings, omegas, loses = np.array(crossings), np.array(omegas), np.array(loses, dtype=bool)
+    if loses.any():
+        k = int(np.argmax(np.where(loses, crossings, -np.inf)))
+        onset, om = crossings[k], omegas[k]
+    else:
+        onset, om = np.nan, np.nan
+    return StabilityBoundary(float(onset), float(om), float(2 * np.pi / om) if om == om and om > 0 else float("nan"),
+                             bool(loses.any()), crossings, omegas, loses, etas, a)
+
+
+@functools.partial(jax.jit, static_argnums=(1,))
+def _critical_jit(params, contact, rss, guess, inclination):
+    return critical_eta_pi(params, contact, rss, guess=guess, inclination=inclination)

@@ -55,9 +55,10 @@ class SweepResult:
       stabilizer on the wall.
     - `max_contact_force`: ``(..., n-1)`` largest |F_i| (scaled).
     - `ncp_residual_max`: largest contact KKT residual over the run.
-    - `blew_up`: a direction became non-finite or exceeded `blowup` rad. Metrics of
-      such cases are computed from values clipped to ± `blowup` (so no NaN or inf
-      leaks out) and are meaningless; `status` says "blew_up".
+    - `blew_up`: a direction became non-finite or the bit tilt |ψ| exceeded
+      `blowup` rad (far outside the small-tilt model). Metrics of such cases are
+      computed from clipped values (so no NaN or inf leaks out) and are
+      meaningless; `status` says "blew_up".
     - `blowup_at`: ξ where the case blew up (`length` if it did not).
     """
 
@@ -209,6 +210,9 @@ def _case_metrics(leaves, forces, init, grid, N, w, blowup, dtype):
     def clipped(x):
         return jnp.where(jnp.isfinite(x), jnp.clip(x, -blowup, blowup), blowup)
 
+    def big(x):
+        return jnp.where(jnp.isfinite(x), jnp.clip(x, -1e6, 1e6), 0.0)
+
     def norm(v):
         s = jnp.sum(v * v, axis=-1)
         return jnp.sqrt(jnp.where(s > 0, s, 1.0)) * (s > 0)
@@ -228,14 +232,13 @@ def _case_metrics(leaves, forces, init, grid, N, w, blowup, dtype):
         st2, out = _step(params, model, st, f)
         Theta = out.hole_direction
         psi = out.bit_direction - Theta
-        bad = ~(jnp.all(jnp.isfinite(Theta)) & jnp.all(jnp.isfinite(psi))) | (jnp.max(jnp.abs(Theta)) > blowup) \
-            | (jnp.max(jnp.abs(out.bit_direction)) > blowup)
-        Theta, psi = clipped(Theta), clipped(psi)
+        bad = ~(jnp.all(jnp.isfinite(Theta)) & jnp.all(jnp.isfinite(psi))) | (jnp.max(jnp.abs(psi)) > blowup)
+        Theta, psi = big(Theta), clipped(psi)
         rate = jnp.where(j > 0, norm(psi - acc["psi_prev"]) / h, 0.0)
         in1 = (j >= j1) & (j < j2)
         in2 = j >= j2
         t = (j - j2).astype(dtype) * h
-        fc = clipped(out.contact_force)
+        fc = big(out.contact_force)
         fn = norm(fc) if m else zm
         a = dict(
             psi_prev=psi,
@@ -251,7 +254,7 @@ def _case_metrics(leaves, forces, init, grid, N, w, blowup, dtype):
             sty=acc["sty"] + in2 * t * Theta,
             contact=acc["contact"] + (fn > 0),
             fmax=jnp.maximum(acc["fmax"], fn),
-            ncp=jnp.maximum(acc["ncp"], clipped(out.ncp_residual)),
+            ncp=jnp.maximum(acc["ncp"], big(out.ncp_residual)),
             bad=acc["bad"] | bad,
             jbad=jnp.where(bad & ~acc["bad"], j, acc["jbad"]),
         )
@@ -259,7 +262,7 @@ def _case_metrics(leaves, forces, init, grid, N, w, blowup, dtype):
 
     (final, acc), _ = jax.lax.scan(body, (state, acc0), forces)
     last = _step(params, model, final, forces[-1])[1]
-    Theta_end = clipped(last.hole_direction)
+    Theta_end = big(last.hole_direction)
     psi_end = clipped(last.bit_direction - last.hole_direction)
     bad = acc["bad"] | ~jnp.all(jnp.isfinite(last.hole_direction)) | ~jnp.all(jnp.isfinite(last.bit_direction))
     den = acc["s0"] * acc["stt"] - acc["st"] ** 2
@@ -325,7 +328,7 @@ def sweep(
     initial_bit_inclination=None,
     ncp_sweeps: int = 2,
     ncp_polish: int = 10,
-    blowup: float = 10.0,
+    blowup: float = 1.0,
     rate_tol: float = 1e-2,
 ) -> SweepResult:
     """Simulate many parameter sets and reduce each run to stability metrics.
@@ -351,7 +354,7 @@ def sweep(
       `jax.devices()`); results do not depend on it.
     - `initial_inclination`, `initial_bit_inclination`, `ncp_sweeps`, `ncp_polish`:
       as for `simulate`.
-    - `blowup`: |direction| in radians counted as blow-up (default 10).
+    - `blowup`: bit tilt |ψ| in radians counted as blow-up (default 1).
     - `rate_tol`: |growth rate| below which an oscillation counts as bounded.
 
     **Returns:** a `SweepResult` of NumPy arrays. The input is validated before any

@@ -115,3 +115,25 @@ def test_spectral_and_grid_methods_find_the_same_rightmost_roots(contact):
     b = bpm.linear_stability(q, contact, rss=(1e-2, 3e-3), n_roots=4)
     np.testing.assert_allclose(b.roots, a.roots, rtol=1e-9, atol=1e-12)
     assert np.all(b.residuals < 1e-10) and b.stable == a.stable
+
+
+def test_stability_boundary_finds_onsets_and_limits_of_the_steady_contact():
+    p = bench(0.2, clearance=1e-2)
+    ideal = bpm.stability_boundary(p, "ideal")
+    assert ideal.has_onset and ideal.onset == pytest.approx(float(bpm.critical_eta_pi(p).eta_pi), rel=1e-9)
+    assert ideal.pitch == pytest.approx(2 * np.pi / ideal.omega)
+    # a floating stabilizer: the rescaled one-span BHA, stable over the whole range
+    assert not bpm.stability_boundary(p, "free").has_onset
+    q = p.replace(walk=0.3, flip=0.1)
+    F = (2e-2, 5e-3)
+    at0 = bpm.stability_boundary(q.replace(clearance=0.0), "steady", F)
+    assert at0.onset == pytest.approx(bpm.stability_boundary(q, "ideal").onset, rel=1e-7)  # R̃* = 0 is ideal
+    assert not bpm.stability_boundary(q.replace(clearance=0.5), "steady", F).has_onset  # floats: free
+    mid = bpm.stability_boundary(q, "steady", F)
+    assert 0.13 < mid.onset < at0.onset - 0.02  # the sliding stabilizer moves the onset
+    # the nonlinear simulation on the wall decays/grows at the steady-contact root
+    r = bpm.sweep(q, bpm.rss_step(1.0, F), 50.0, 50, grid={"eta_pi": [mid.onset - 0.01, mid.onset + 0.01]},
+                  window=12.0)
+    s_above = bpm.linear_stability(q.replace(eta_pi=mid.onset + 0.01), "steady", rss=F, n_roots=1).roots[0]
+    assert r.growth_rate[0] > 0.01 and not r.stable[0]
+    assert r.growth_rate[1] == pytest.approx(s_above.real, rel=0.1)
