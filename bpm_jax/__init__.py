@@ -29,12 +29,26 @@ from ._stability import characteristic_matrix as characteristic_matrix
 from ._stability import contact_tangent as contact_tangent
 from ._stability import critical_eta_pi as critical_eta_pi
 from ._stability import generator_matrix as generator_matrix
+from ._stability import linear_boundaries as linear_boundaries
 from ._stability import linear_stability as linear_stability
 from ._stability import StabilityBoundary as StabilityBoundary
 from ._stability import stability_boundary as stability_boundary
 from ._steady import SteadyState as SteadyState
 from ._steady import steady_state as steady_state
 from ._step import State as State
+from ._survey import MinimumCurvature as MinimumCurvature
+from ._survey import Survey as Survey
+from ._survey import WellPath as WellPath
+from ._survey import angles_to_tangent as angles_to_tangent
+from ._survey import direction_to_tangent as direction_to_tangent
+from ._survey import minimum_curvature as minimum_curvature
+from ._survey import ratio_factor as ratio_factor
+from ._survey import read_survey_csv as read_survey_csv
+from ._survey import survey as survey
+from ._survey import survey_from_stations as survey_from_stations
+from ._survey import tangent_to_angles as tangent_to_angles
+from ._survey import well_path as well_path
+from ._survey import write_survey_csv as write_survey_csv
 from ._sweep import STATUS as STATUS
 from ._sweep import SweepResult as SweepResult
 from ._sweep import sweep as sweep
@@ -42,5 +56,12 @@ from ._step import StepOutput as StepOutput
 from ._step import init_state as init_state
 from ._step import observe as observe
 from ._step import step as step
+
+from ._units import FieldTrajectory as FieldTrajectory
+from ._units import ScaledSetup as ScaledSetup
+from ._units import Scales as Scales
+from ._units import from_physical as from_physical
+from ._units import to_field as to_field
+from . import plot as plot
 
 __version__ = "0.1.0"

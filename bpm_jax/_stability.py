@@ -34,7 +34,7 @@ from ._bha import bha_statics, contact_compliance
 from ._bit import bit_rate, hole_direction
 from ._params import Params
 
-__all__ = ["contact_tangent", "characteristic_matrix", "generator_matrix", "stability_boundary", "StabilityBoundary", "linear_stability", "critical_eta_pi", "StabilityResult", "HopfPoint"]
+__all__ = ["contact_tangent", "characteristic_matrix", "generator_matrix", "linear_boundaries", "stability_boundary", "StabilityBoundary", "linear_stability", "critical_eta_pi", "StabilityResult", "HopfPoint"]
 
 _CONTACTS = ("ideal", "free", "steady")
 
@@ -421,3 +421,23 @@ def stability_boundary(params: Params, contact: str = "ideal", rss=None, *, eta_
 @functools.partial(jax.jit, static_argnums=(1,))
 def _critical_jit(params, contact, rss, guess, inclination):
     return critical_eta_pi(params, contact, rss, guess=guess, inclination=inclination)
+
+
+def linear_boundaries(params: Params, rss_force, clearances, *, eta_pi_range=(0.02, 2.0), n: int = 40,
+                      inclination=0.0, order: int = 32) -> dict:
+    """The three linear stability boundaries for an (ηΠ, R̃*) map (host side).
+
+    Returns ``{"ideal": ηΠ*, "free": ηΠ*, "steady": (clearances, ηΠ*(R̃*))}``: the
+    onsets of `stability_boundary` (NaN where there is none in range). The steady
+    boundary linearises about the steady state of the constant `rss_force` for
+    each clearance (the same clearance for every non-ideal stabilizer).
+    Ready for `bpm_jax.plot.stability_map(..., boundaries=...)`.
+    """
+    kw = dict(eta_pi_range=eta_pi_range, n=n, inclination=inclination, order=order)
+    cl = np.asarray(clearances, dtype=float).ravel()
+    steady = [stability_boundary(params.replace(clearance=float(c)), "steady", rss_force, **kw).onset for c in cl]
+    return {
+        "ideal": stability_boundary(params, "ideal", **kw).onset,
+        "free": stability_boundary(params, "free", **kw).onset,
+        "steady": (cl, np.asarray(steady)),
+    }

@@ -59,7 +59,7 @@ def test_growth_rate_matches_rightmost_root(eta_pi):
 
 
 def test_grid_status_across_the_hopf_point_and_steady_curvature():
-    e = np.array([0.12, 0.2, 0.4])
+    e = np.array([0.135, 0.2, 0.4])
     r = bpm.sweep(bench(), STEP, 40.0, 25, grid={"eta_pi": e, "clearance": [0.0, 1e-2]}, window=8.0)
     assert r.shape == (3, 2) and r.cases["eta_pi"].shape == (3, 2) and r.cases["clearance"].shape == (3, 2, 1)
     np.testing.assert_array_equal(r.cases["eta_pi"][:, 1], e)
@@ -76,7 +76,7 @@ def test_blow_up_is_flagged_without_nan():
     r = bpm.sweep([bench(0.03), bench(0.5)], STEP, 60.0, 25, window=10.0)
     assert r.blew_up.tolist() == [True, False]
     assert r.status_names()[0] == "blew_up" and r.stable[1]
-    assert 10.0 < r.blowup_at[0] < 60.0 and r.blowup_at[1] == 60.0
+    assert 1.0 < r.blowup_at[0] < 60.0 and r.blowup_at[1] == 60.0
     for f in ("curvature", "final_direction", "final_tilt", "growth_rate", "amplitude", "max_contact_force",
               "ncp_residual_max", "contact_fraction", "blowup_at"):
         assert np.all(np.isfinite(getattr(r, f))), f

@@ -1,0 +1,196 @@
+"""Figures (matplotlib): step responses, stability maps, well paths, planning results.
+
+Every function returns the `matplotlib.figure.Figure` it drew on and accepts an
+optional `ax` (an Axes, or a sequence of Axes where a figure has several panels) to
+draw into an existing layout. Import cost stays with the caller: matplotlib is
+imported when a function is called.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+__all__ = ["step_response", "stability_map", "well_path", "planning"]
+
+
+def _axes(ax, n, figsize, **kw):
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        fig, axes = plt.subplots(1, n, figsize=figsize, **kw)
+        axes = np.atleast_1d(axes)
+        return fig, list(axes)
+    axes = list(np.atleast_1d(ax))
+    if len(axes) != n:
+        raise ValueError(f"this figure needs {n} Axes, got {len(axes)}")
+    return axes[0].figure, axes
+
+
+def step_response(traj, *, ax=None, label: str | None = None, planes: Sequence[int] = (0,), stabilizer: int = 0):
+    """Seed-style step-response panels: hole Θ0 and bit θ0 directions, the wall
+    force on non-ideal stabilizer `stabilizer`, and the bit tilt ψ, against ξ.
+
+    `planes`: 0 = plane 2 (inclination), 1 = plane 3 (azimuthal arc). `ax`: three
+    Axes. Call repeatedly with the same `ax` to overlay cases (`label` names them).
+    """
+    fig, (a0, a1, a2) = _axes(ax, 3, (13, 3.6))
+    xi = np.asarray(traj.xi)
+    hole, bit = np.asarray(traj.hole_direction), np.asarray(traj.bit_direction)
+    tilt, F = np.asarray(traj.bit_tilt), np.asarray(traj.contact_force)
+    names = ("2", "3")
+    for pl in planes:
+        tag = f"{label} " if label else ""
+        (line,) = a0.plot(xi, hole[:, pl], label=f"{tag}Θ0,{names[pl]} (hole)")
+        a0.plot(xi, bit[:, pl], "--", color=line.get_color(), label=f"{tag}θ0,{names[pl]} (bit)")
+        if F.shape[1] > stabilizer:
+            a1.plot(xi, F[:, stabilizer, pl], color=line.get_color(), label=f"{tag}F̃{stabilizer + 1},{names[pl]}")
+        a2.plot(xi, tilt[:, pl], color=line.get_color(), label=f"{tag}ψ{names[pl]}")
+    a0.set_ylabel("direction [rad]")
+    a1.set_ylabel("wall force (scaled)")
+    a2.set_ylabel("bit tilt ψ [rad]")
+    for a in (a0, a1, a2):
+        a.set_xlabel("ξ = L/ℓ1")
+        a.grid(alpha=0.3)
+    a0.legend(fontsize=7)
+    return fig
+
+
+def stability_map(result, *, metric: str = "growth_rate", boundaries: Mapping[str, Any] | None = None,
+                  x: str = "eta_pi", y: str = "clearance", ax=None, vmax: float | None = None, cmap: str = "RdBu_r"):
+    """Heatmap of a sweep metric over a 2-D (ηΠ, R̃*) grid, linear boundaries on top.
+
+    **Arguments:**
+
+    - `result`: a `SweepResult` from ``sweep(..., grid={x: ..., y: ...})`` (either
+      order); `y` = "clearance" uses the first stabilizer's clearance.
+    - `metric`: a `SweepResult` field of the grid's shape (default growth rate, with
+      a diverging colour scale centred on 0: blue decays, red grows). Cases that
+      blew up are drawn at the top of the scale and hatched.
+    - `boundaries`: ``{label: ηΠ*}`` for a vertical line (NaN: "none in range"), or
+      ``{label: (R̃* values, ηΠ* values)}`` for a curve; `linear_boundaries` makes
+      the ideal, free and steady-contact set.
+    """
+    import matplotlib.pyplot as plt
+
+    fig, (a,) = _axes(ax, 1, (7.5, 5.2))
+    cx, cy = np.asarray(result.cases[x]), np.asarray(result.cases[y])
+    if cy.ndim == 3:
+        cy = cy[..., 0]
+    Z = np.asarray(getattr(result, metric), dtype=float)
+    if Z.shape != cx.shape or cx.ndim != 2:
+        raise ValueError(f"stability_map needs a 2-D grid sweep and a per-case metric; got {metric} of shape {Z.shape}")
+    if np.allclose(cx, cx[:1]):  # x varies along axis 1: transpose to (x, y)
+        cx, cy, Z = cx.T, cy.T, Z.T
+        blew = np.asarray(result.blew_up).T
+    else:
+        blew = np.asarray(result.blew_up)
+    xs, ys = cx[:, 0], cy[0, :]
+    diverging = metric == "growth_rate"
+    finite = Z[~blew] if (~blew).any() else np.zeros(1)
+    top = vmax if vmax is not None else (np.nanmax(np.abs(finite)) if diverging else np.nanmax(finite))
+    top = top if top > 0 else 1.0
+    Zp = np.where(blew, top, Z)
+    kw = dict(vmin=-top, vmax=top) if diverging else dict(vmin=np.nanmin(finite), vmax=top)
+    mesh = a.pcolormesh(xs, ys, Zp.T, shading="nearest", cmap=cmap if diverging else "viridis", **kw)
+    if blew.any():
+        a.contourf(xs, ys, blew.T.astype(float), levels=[0.5, 1.5], hatches=["xx"], colors="none")
+    cb = fig.colorbar(mesh, ax=a)
+    cb.set_label({"growth_rate": "growth rate [1/ℓ1]"}.get(metric, metric))
+    styles = iter(["-", "--", ":", "-."])
+    handles = []
+    for label, val in (boundaries or {}).items():
+        ls = next(styles, "-")
+        if np.ndim(val) == 0:
+            if np.isfinite(val):
+                handles.append(a.axvline(float(val), color="k", ls=ls, lw=1.6, label=f"{label}: ηΠ* = {val:.4g}"))
+            else:
+                handles.append(plt.Line2D([], [], color="k", ls=ls, label=f"{label}: no onset in range"))
+        else:
+            r, e = (np.asarray(v, dtype=float) for v in val)
+            handles.extend(a.plot(e, r, color="k", ls=ls, lw=1.8, marker=".", ms=3, label=f"{label}"))
+    if handles:
+        a.legend(handles=handles, fontsize=8, loc="upper right", framealpha=0.85)
+    a.set_xlim(xs.min(), xs.max())
+    a.set_ylim(ys.min(), ys.max())
+    a.set_xlabel({"eta_pi": "ηΠ"}.get(x, x))
+    a.set_ylabel({"clearance": "clearance R̃*"}.get(y, y))
+    return fig
+
+
+def well_path(path, *, ax=None, label: str | None = None, units: str = "m"):
+    """The 3D hole centreline with its plan view and vertical section.
+
+    `path`: a `WellPath` (`bpm.well_path`) or a `Survey` (north, east, tvd).
+    `ax`: a 3D Axes, then the plan-view and vertical-section Axes.
+    """
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        fig = plt.figure(figsize=(14, 4.6))
+        axes = [fig.add_subplot(1, 3, 1, projection="3d"), fig.add_subplot(1, 3, 2), fig.add_subplot(1, 3, 3)]
+    else:
+        fig, axes = _axes(ax, 3, None)
+    a3, ap, av = axes
+    N, E, V = (np.asarray(getattr(path, k), dtype=float) for k in ("north", "east", "tvd"))
+    a3.plot(E, N, V, label=label)
+    if hasattr(a3, "invert_zaxis"):
+        a3.invert_zaxis()
+    a3.set_xlabel(f"east [{units}]")
+    a3.set_ylabel(f"north [{units}]")
+    a3.set_zlabel(f"TVD [{units}]")
+    ap.plot(E, N, label=label)
+    ap.set_xlabel(f"east [{units}]")
+    ap.set_ylabel(f"north [{units}]")
+    ap.set_title("plan view")
+    ap.set_aspect("equal", adjustable="datalim")
+    # vertical section along the azimuth from the start to the end point
+    d = np.array([N[-1] - N[0], E[-1] - E[0]])
+    u = d / np.linalg.norm(d) if np.linalg.norm(d) > 0 else np.array([1.0, 0.0])
+    vs = (N - N[0]) * u[0] + (E - E[0]) * u[1]
+    av.plot(vs, V, label=label)
+    av.invert_yaxis()
+    av.set_xlabel(f"vertical section [{units}] (azimuth {np.degrees(np.arctan2(u[1], u[0])) % 360:.1f}°)")
+    av.set_ylabel(f"TVD [{units}]")
+    for a in (ap, av):
+        a.grid(alpha=0.3)
+    if label:
+        ap.legend(fontsize=8)
+    return fig
+
+
+def planning(result, target=None, *, ax=None, limit: float | None = None):
+    """RSS planning result: target vs achieved hole direction, and the force schedule.
+
+    `result`: an object with `trajectory` (a `Trajectory`) and `schedule` (an
+    `RssSchedule`), e.g. from `bpm.plan_rss`; `target`: ``(xi, direction (T, 2))``
+    to draw; `limit`: actuator limit drawn as dashed lines.
+    """
+    fig, (a0, a1) = _axes(ax, 2, (12, 4))
+    tr = result.trajectory
+    xi = np.asarray(tr.xi)
+    d = np.asarray(tr.hole_direction)
+    for pl, name in enumerate(("Θ0,2 (inclination)", "Θ0,3 (azimuthal arc)")):
+        (line,) = a0.plot(xi, d[:, pl], label=f"achieved {name}")
+        if target is not None:
+            tx, td = (np.asarray(v) for v in target)
+            a0.plot(tx, td[:, pl] if td.ndim == 2 else td, "o" if tx.size < 60 else "--", ms=3,
+                    color=line.get_color(), alpha=0.7, label=f"target {name}")
+    a0.set_xlabel("ξ")
+    a0.set_ylabel("direction [rad]")
+    a0.legend(fontsize=7)
+    sch = result.schedule
+    breaks = np.concatenate([[xi[0]], np.asarray(sch.breaks, dtype=float), [xi[-1]]])
+    forces = np.asarray(sch.forces, dtype=float)
+    for pl in range(2):
+        a1.step(breaks, np.concatenate([forces[:, pl], forces[-1:, pl]]), where="post", label=f"F̃_RSS,{pl + 2}")
+    if limit is not None:
+        for s in (-1, 1):
+            a1.axhline(s * limit, color="k", ls="--", lw=1)
+    a1.set_xlabel("ξ")
+    a1.set_ylabel("RSS force (scaled)")
+    a1.legend(fontsize=7)
+    for a in (a0, a1):
+        a.grid(alpha=0.3)
+    return fig

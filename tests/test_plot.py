@@ -1,0 +1,49 @@
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import bpm_jax as bpm  # noqa: E402
+
+
+def bench(**kw):
+    base = dict(segments=(1.0, 1.0), rss_position=1 / 6, eta_pi=0.2, epsilon=0.1, weight=2.45e-3, clearance=1e-2)
+    base.update(kw)
+    return bpm.Params(**base)
+
+
+def test_step_response_and_well_path_figures_draw_the_data():
+    tr = bpm.simulate(bench(), bpm.rss_step(1.0, (2e-2, 1e-2)), 6.0, 25)
+    fig = bpm.plot.step_response(tr, planes=(0, 1), label="a")
+    assert isinstance(fig, matplotlib.figure.Figure) and len(fig.axes) == 3
+    np.testing.assert_allclose(fig.axes[0].lines[0].get_ydata(), np.asarray(tr.hole_inclination))
+    # overlay into the same axes
+    assert bpm.plot.step_response(tr, ax=fig.axes, label="b") is fig and len(fig.axes[0].lines) == 6
+    with pytest.raises(ValueError, match="needs 3 Axes"):
+        bpm.plot.step_response(tr, ax=fig.axes[:2])
+    path = bpm.well_path(tr, bpm.Scales(3.66, 1.61e6))
+    fig2 = bpm.plot.well_path(path, label="sim")
+    assert len(fig2.axes) == 3
+    np.testing.assert_allclose(fig2.axes[1].lines[0].get_ydata(), np.asarray(path.north))
+    plt.close("all")
+
+
+def test_stability_map_draws_metric_and_boundaries():
+    e, R = np.array([0.15, 0.3, 0.5]), np.array([0.0, 1e-2])
+    r = bpm.sweep(bench(weight=0.0), bpm.rss_step(1.0, (2e-2, 0.0)), 8.0, 25, grid={"eta_pi": e, "clearance": R})
+    b = {"ideal": 0.1468, "free": float("nan"), "steady": (R, np.array([0.1468, 0.14]))}
+    fig = bpm.plot.stability_map(r, boundaries=b)
+    ax = fig.axes[0]
+    mesh = ax.collections[0]
+    np.testing.assert_allclose(np.asarray(mesh.get_array()).reshape(2, 3), r.growth_rate.T)
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels[0].startswith("ideal") and "no onset" in labels[1] and labels[2] == "steady"
+    # the transposed grid gives the same picture
+    rt = bpm.sweep(bench(weight=0.0), bpm.rss_step(1.0, (2e-2, 0.0)), 8.0, 25, grid={"clearance": R, "eta_pi": e})
+    mt = bpm.plot.stability_map(rt).axes[0].collections[0]
+    np.testing.assert_allclose(np.asarray(mt.get_array()), np.asarray(mesh.get_array()), rtol=1e-9)
+    with pytest.raises(ValueError, match="2-D grid"):
+        bpm.plot.stability_map(bpm.sweep([bench()], bpm.rss_step(1.0, (2e-2, 0.0)), 8.0, 25))
+    plt.close("all")
