@@ -1,29 +1,179 @@
-"""Command line: ``python -m bpm_jax demo [--out DIR]`` (also installed as ``bpm-jax``)."""
+"""Command line (installed as ``bpm-jax``; also ``python -m bpm_jax``).
+
+- ``bpm-jax demo [--out DIR] [--quick]``: the README's main job (seed step responses
+  and a small stability map, PNG + CSV).
+- ``bpm-jax run scenario.toml [--out DIR]``: simulate one scenario file; writes the
+  trajectory CSV, step-response and well-path figures (and a survey for physical
+  scenarios).
+- ``bpm-jax sweep scenario.toml [--out DIR]``: the scenario's ``[sweep]`` grid
+  with a progress bar; writes the per-case metrics CSV and, for an (ηΠ, clearance)
+  grid, the stability map.
+
+The scenario format is documented in `bpm_jax._scenario`.
+"""
 
 from __future__ import annotations
 
 import argparse
+import csv
 import sys
+from pathlib import Path
+
+
+def _parser():
+    parser = argparse.ArgumentParser(prog="bpm-jax", description="Borehole propagation model (JAX)")
+    sub = parser.add_subparsers(dest="command")
+    d = sub.add_parser("demo", help="seed step responses and a small stability map; write PNG and CSV files")
+    d.add_argument("--out", default="bpm_out", help="output folder (default: bpm_out)")
+    d.add_argument("--steps-per-unit", type=int, default=100)
+    d.add_argument("--quick", action="store_true", help="tiny sizes (a smoke test)")
+    d.add_argument("--float32", action="store_true", help="run in float32 instead of float64")
+    for name, text in (("run", "simulate a scenario file"), ("sweep", "run a scenario's [sweep] grid")):
+        r = sub.add_parser(name, help=text)
+        r.add_argument("scenario", help="scenario TOML file")
+        r.add_argument("--out", default=None, help="output folder (default: the scenario's [output] dir)")
+        r.add_argument("--quiet", action="store_true", help="no progress bar")
+    return parser
+
+
+def _write(path: Path, rows: list[dict], comment: str):
+    with open(path, "w", newline="") as fh:
+        fh.write(f"# {comment}\n")
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    return path
+
+
+def _run(sc, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from . import plot
+    from ._rollout import simulate
+    from ._survey import survey, well_path, write_survey_csv
+    from ._units import to_field
+
+    tr = simulate(sc.params, sc.rss, sc.length, sc.steps_per_unit, initial_inclination=sc.initial_inclination)
+    written = []
+    cols = dict(xi=tr.xi, hole_inclination=tr.hole_inclination, hole_azimuth_arc=tr.hole_azimuth_arc,
+                bit_inclination=tr.bit_inclination, bit_azimuth_arc=tr.bit_azimuth_arc,
+                bit_tilt_2=tr.bit_tilt[:, 0], bit_tilt_3=tr.bit_tilt[:, 1],
+                rss_force_2=tr.rss_force[:, 0], rss_force_3=tr.rss_force[:, 1], ncp_residual=tr.ncp_residual)
+    for i in range(sc.params.n_nonideal):
+        cols[f"contact_force_{i + 1}_2"] = tr.contact_force[:, i, 0]
+        cols[f"contact_force_{i + 1}_3"] = tr.contact_force[:, i, 1]
+    if sc.scales is not None:
+        f = to_field(tr, sc.scales, azimuth0_deg=sc.azimuth_deg)
+        cols.update(md_m=f.md, tvd_m=f.tvd, north_m=f.north, east_m=f.east, inclination_deg=f.inclination,
+                    azimuth_deg=f.azimuth, dls_deg_per_30m=f.dls, rss_force_2_kn=f.rss_force[:, 0],
+                    rss_force_3_kn=f.rss_force[:, 1])
+        for i in range(sc.params.n_nonideal):
+            cols[f"contact_force_{i + 1}_kn"] = np.linalg.norm(np.asarray(f.contact_force)[:, i], axis=-1)
+    cols = {k: np.asarray(v) for k, v in cols.items()}
+    rows = [{k: f"{v[j]:.10e}" for k, v in cols.items()} for j in range(len(cols["xi"]))]
+    written.append(_write(out / "trajectory.csv", rows, f"bpm_jax run: {sc.title}; scaled units unless named"))
+    fig = plot.step_response(tr, planes=(0, 1))
+    fig.suptitle(sc.title)
+    fig.tight_layout()
+    fig.savefig(out / "step_response.png", dpi=110)
+    written.append(out / "step_response.png")
+    path = well_path(tr, sc.scales, azimuth0_deg=sc.azimuth_deg)
+    fig = plot.well_path(path, units="m" if sc.scales is not None else "ℓ1")
+    fig.tight_layout()
+    fig.savefig(out / "well_path.png", dpi=110)
+    written.append(out / "well_path.png")
+    plt.close("all")
+    if sc.scales is not None:
+        total = float(tr.xi[-1]) * float(sc.scales.length)
+        interval = min(sc.survey_interval_m, total)
+        written.append(Path(write_survey_csv(out / "survey.csv", survey(tr, sc.scales, interval,
+                                                                        azimuth0_deg=sc.azimuth_deg))))
+    res = float(np.max(np.asarray(tr.ncp_residual)))
+    print(f"{sc.title}: ξ = {sc.length:g}, final Θ0 = ({float(tr.hole_inclination[-1]):.6g}, "
+          f"{float(tr.hole_azimuth_arc[-1]):.6g}) rad, contact residual max {res:.2e}")
+    return written
+
+
+def _sweep(sc, out: Path, quiet: bool) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from . import plot
+    from ._sweep import sweep
+
+    if not sc.sweep_grid:
+        raise SystemExit("bpm-jax sweep: the scenario has no [sweep] grid (e.g. eta_pi = {start, stop, num})")
+    opts = dict(sc.sweep_options)
+    length = opts.pop("length", sc.length)
+    res = sweep(sc.params, sc.rss, length, sc.steps_per_unit, grid=sc.sweep_grid, progress=not quiet,
+                initial_inclination=sc.initial_inclination, **opts)
+    names = list(sc.sweep_grid)
+    idx = np.ndindex(*res.shape)
+    rows = []
+    for ix in idx:
+        row = {}
+        for k in names:
+            v = np.asarray(res.cases[k][ix])
+            row[k] = f"{float(v.ravel()[0]):.6g}"
+        row.update(status=str(res.status_names()[ix]), growth_rate=f"{res.growth_rate[ix]:.6e}",
+                   amplitude=f"{res.amplitude[ix]:.6e}", curvature_2=f"{res.curvature[ix][0]:.6e}",
+                   curvature_3=f"{res.curvature[ix][1]:.6e}", ncp_residual_max=f"{res.ncp_residual_max[ix]:.2e}",
+                   blew_up=str(bool(res.blew_up[ix])))
+        for i in range(sc.params.n_nonideal):
+            row[f"contact_fraction_{i + 1}"] = f"{res.contact_fraction[ix][i]:.4f}"
+            row[f"max_contact_force_{i + 1}"] = f"{res.max_contact_force[ix][i]:.6e}"
+        rows.append(row)
+    written = [_write(out / "sweep.csv", rows, f"bpm_jax sweep: {sc.title}; scaled units")]
+    if sorted(names) == ["clearance", "eta_pi"]:
+        fig = plot.stability_map(res)
+        fig.axes[0].set_title(sc.title, fontsize=9)
+        fig.tight_layout()
+        fig.savefig(out / "stability_map.png", dpi=110)
+        plt.close(fig)
+        written.append(out / "stability_map.png")
+    counts = {s: int(np.sum(res.status_names() == s)) for s in ("settled", "decaying", "bounded", "growing", "blew_up")}
+    print(f"{sc.title}: {int(np.prod(res.shape))} cases; " + ", ".join(f"{k} {v}" for k, v in counts.items()))
+    return written
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="bpm-jax", description="Borehole propagation model (JAX)")
-    sub = parser.add_subparsers(dest="command")
-    d = sub.add_parser("demo", help="simulate the seed's step responses; write PNG and CSV files")
-    d.add_argument("--out", default="bpm_out", help="output folder (default: bpm_out)")
-    d.add_argument("--steps-per-unit", type=int, default=100)
-    d.add_argument("--float32", action="store_true", help="run in float32 instead of float64")
+    parser = _parser()
     args = parser.parse_args(argv)
-    if args.command != "demo":
+    if args.command is None:
         parser.print_help()
         return 2
     import jax
 
-    if not args.float32:
-        jax.config.update("jax_enable_x64", True)
-    from ._demo import run_demo
+    if args.command == "demo":
+        if not args.float32:
+            jax.config.update("jax_enable_x64", True)
+        from ._demo import run_demo
 
-    paths = run_demo(args.out, steps_per_unit=args.steps_per_unit)
+        kw = dict(length=4.0, map_shape=(4, 3), map_boundary_points=2) if args.quick else {}
+        paths = run_demo(args.out, steps_per_unit=args.steps_per_unit, **kw)
+    else:
+        from ._scenario import ScenarioError, load_scenario
+
+        try:
+            sc = load_scenario(args.scenario)
+        except ScenarioError as e:
+            print(f"bpm-jax {args.command}: {args.scenario}: {e}", file=sys.stderr)
+            return 2
+        if not sc.float32:
+            jax.config.update("jax_enable_x64", True)
+            sc = load_scenario(args.scenario)  # rebuild the leaves in float64
+        for note in sc.notes:
+            print(f"note: {note}")
+        out = Path(args.out or sc.out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        paths = _run(sc, out) if args.command == "run" else _sweep(sc, out, args.quiet)
     for p in paths:
         print(f"wrote {p}")
     return 0

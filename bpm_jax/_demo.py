@@ -62,9 +62,45 @@ def _rows(tr, **tags) -> list[dict]:
     return [dict(tags, **{k: f"{v[j]:.10e}" for k, v in cols.items()}) for j in range(len(cols["xi"]))]
 
 
-def run_demo(out_dir: str | os.PathLike = "bpm_out", steps_per_unit: int = 100, length: float = 10.0):
-    """Simulate the step responses and write ``step_response.png/.csv`` and
-    ``clearance_effect.png/.csv`` into `out_dir`. Returns the written paths."""
+MAP_WALK, MAP_FLIP = 0.3, 0.1  # rad: with walk and flip the sliding stabilizer moves the onset
+MAP_FORCE = (2e-2, 5e-3)
+
+
+def stability_map_demo(out: Path, shape=(16, 10), n_boundary: int = 6, length: float = 50.0,
+                       steps_per_unit: int = 25) -> list[Path]:
+    """A small (ηΠ, R̃*) stability map of the benchmark BHA with bit walk and flip:
+    the nonlinear sweep's growth rate with the ideal, free and steady-contact
+    linear boundaries over it; writes ``stability_map.png/.csv``."""
+    from . import plot
+    from ._stability import linear_boundaries
+    from ._sweep import sweep
+
+    p = benchmark_params(0.2, weight=0.0, walk=MAP_WALK, flip=MAP_FLIP)
+    e = np.linspace(0.1, 0.3, shape[0])
+    R = np.linspace(0.0, 0.05, shape[1])
+    res = sweep(p, rss_step(STEP_AT, MAP_FORCE), length, steps_per_unit, grid={"eta_pi": e, "clearance": R},
+                window=length / 4)
+    b = linear_boundaries(p, MAP_FORCE, np.linspace(0.0, 0.05, n_boundary), eta_pi_range=(0.05, 1.0), n=24)
+    fig = plot.stability_map(res, boundaries=b)
+    fig.axes[0].set_title(f"growth rate after a step F̃ = {MAP_FORCE}; ϖ = {MAP_WALK}, ς = {MAP_FLIP} rad, "
+                          f"ξ ≤ {length:g}", fontsize=9)
+    rows = [dict(eta_pi=f"{res.cases['eta_pi'][i, j]:.6g}", clearance=f"{res.cases['clearance'][i, j, 0]:.6g}",
+                 growth_rate=f"{res.growth_rate[i, j]:.6e}", status=res.status_names()[i, j],
+                 curvature_2=f"{res.curvature[i, j, 0]:.6e}", curvature_3=f"{res.curvature[i, j, 1]:.6e}",
+                 contact_fraction=f"{res.contact_fraction[i, j, 0]:.4f}",
+                 max_contact_force=f"{res.max_contact_force[i, j, 0]:.6e}")
+            for i in range(shape[0]) for j in range(shape[1])]
+    comment = (f"bpm_jax stability map; ideal eta_pi* = {b['ideal']:.6g}, free: "
+               f"{'none' if b['free'] != b['free'] else format(b['free'], '.6g')}, steady eta_pi*(R) = "
+               + ", ".join(f"{c:g}:{v:.6g}" for c, v in zip(*b["steady"])))
+    return _save(fig, rows, out, "stability_map", comment)
+
+
+def run_demo(out_dir: str | os.PathLike = "bpm_out", steps_per_unit: int = 100, length: float = 10.0,
+             map_shape=(16, 10), map_boundary_points: int = 6):
+    """Simulate the step responses and a small stability map; write
+    ``step_response``, ``clearance_effect`` and ``stability_map`` (``.png`` and
+    ``.csv``) into `out_dir`. Returns the written paths."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -114,4 +150,5 @@ def run_demo(out_dir: str | os.PathLike = "bpm_out", steps_per_unit: int = 100, 
         a.set_xlabel("ξ")
     fig.suptitle(f"Clearance effect, step F̃_RSS,2 = F̃_RSS,3 = 7e-4 at ξ = 1, ηΠ = {ETA_PI_32} (seed Fig. 3.2.1)")
     written += _save(fig, rows, out, "clearance_effect", f"bpm_jax clearance effect; steps_per_unit={steps_per_unit}")
+    written += stability_map_demo(out, map_shape, map_boundary_points)
     return written

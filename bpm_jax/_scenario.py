@@ -1,0 +1,334 @@
+"""Scenario files (TOML) for the command line: ``bpm-jax run`` and ``bpm-jax sweep``.
+
+A scenario names the BHA and bit in scaled (``[params]``) or physical
+(``[physical]``, the keyword arguments of `from_physical`) form, the RSS force
+(``[rss]``), the run (``[run]``), the outputs (``[output]``) and, for sweeps, the
+grid (``[sweep]``)::
+
+    title = "benchmark step"
+    [params]                      # scaled model D parameters (or [physical])
+    segments = [1.0, 1.0]
+    rss_position = 0.1667
+    eta_pi = 0.2
+    epsilon = 0.1
+    weight = 2.45e-3
+    clearance = 0.01
+    [rss]                         # force = [f2, f3] constant, or step_at + force,
+    step_at = 1.0                 # or breaks + forces (one more force than breaks);
+    force = [0.02, 0.0]           # physical: force_kn / forces_kn, breaks_m, step_at_m
+    [run]
+    length = 10.0                 # scaled (or length_m)
+    steps_per_unit = 50
+    initial_inclination_deg = 0.0 # or initial_inclination [rad]
+    azimuth_deg = 0.0             # reference azimuth of plane 2 (surveys)
+    snap = false                  # round BHA lengths to the grid if they miss it
+    [output]
+    dir = "bpm_run"
+    survey_interval_m = 30.0      # physical scenarios write a survey
+    [sweep]                       # bpm-jax sweep: one entry per grid axis
+    eta_pi = {start = 0.1, stop = 0.3, num = 16}
+    clearance = [0.0, 0.01, 0.02]
+    window = 2.5                  # optional, scaled; also length (default [run]'s)
+
+Every key is checked: a misspelt or misplaced key, a wrong type or a bad value
+raises `ScenarioError` naming it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+try:  # Python ≥ 3.11
+    import tomllib as _toml
+except ModuleNotFoundError:  # pragma: no cover - Python 3.10
+    import tomli as _toml
+
+__all__ = ["Scenario", "ScenarioError", "load_scenario"]
+
+_PARAMS = ("segments", "rss_position", "eta_pi", "epsilon", "walk", "flip", "weight", "clearance")
+_PHYSICAL = ("segment_lengths", "stabilizer_positions", "rss_pad_distance", "flexural_stiffness", "weight_on_bit",
+             "distributed_weight", "clearance", "eta", "chi", "epsilon", "interface", "walk_deg", "flip_deg",
+             "rss_limit_kn")
+_RSS = ("force", "step_at", "breaks", "forces", "force_kn", "forces_kn", "breaks_m", "step_at_m")
+_RUN = ("length", "length_m", "steps_per_unit", "initial_inclination", "initial_inclination_deg", "azimuth_deg",
+        "snap", "float32")
+_OUTPUT = ("dir", "survey_interval_m")
+_SWEEP_OPTS = ("window", "chunk_size", "length")
+_TOP = ("title", "params", "physical", "rss", "run", "output", "sweep")
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be used; the message names the key."""
+
+
+@dataclass
+class Scenario:
+    """A loaded scenario: scaled `params`, the `rss` schedule, run settings."""
+
+    title: str
+    params: Any
+    rss: Any
+    length: float
+    steps_per_unit: int
+    initial_inclination: float
+    azimuth_deg: float
+    scales: Any = None
+    rss_limit: Any = None
+    out_dir: str = "bpm_run"
+    survey_interval_m: float = 30.0
+    sweep_grid: dict = field(default_factory=dict)
+    sweep_options: dict = field(default_factory=dict)
+    float32: bool = False
+    notes: list = field(default_factory=list)
+
+
+def _number(v, key, *, positive=False, nonneg=False):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ScenarioError(f"{key}: expected a finite number, got {v!r}")
+    if positive and not v > 0:
+        raise ScenarioError(f"{key}: must be > 0, got {v!r}")
+    if nonneg and v < 0:
+        raise ScenarioError(f"{key}: must be ≥ 0, got {v!r}")
+    return float(v)
+
+
+def _numbers(v, key):
+    arr = np.asarray(v, dtype=object)
+    try:
+        out = np.asarray(v, dtype=float)
+    except (TypeError, ValueError):
+        raise ScenarioError(f"{key}: expected numbers, got {v!r}") from None
+    if arr.dtype == object and any(isinstance(x, bool) for x in arr.ravel()) or not np.all(np.isfinite(out)):
+        raise ScenarioError(f"{key}: expected finite numbers, got {v!r}")
+    return out
+
+
+def _table(doc, name, allowed, required=False):
+    t = doc.get(name)
+    if t is None:
+        if required:
+            raise ScenarioError(f"[{name}]: missing table")
+        return {}
+    if not isinstance(t, dict):
+        raise ScenarioError(f"{name}: expected a table [{name}], got {type(t).__name__}")
+    for k in t:
+        if k not in allowed:
+            raise ScenarioError(f"[{name}] {k}: unknown key; allowed: {', '.join(allowed)}")
+    return t
+
+
+def _axis(v, key):
+    if isinstance(v, dict):
+        for k in v:
+            if k not in ("start", "stop", "num", "log"):
+                raise ScenarioError(f"{key}.{k}: unknown key; allowed: start, stop, num, log")
+        try:
+            a, b, n = v["start"], v["stop"], v["num"]
+        except KeyError as e:
+            raise ScenarioError(f"{key}: a range needs start, stop and num (missing {e.args[0]})") from None
+        a, b = _number(a, f"{key}.start"), _number(b, f"{key}.stop")
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ScenarioError(f"{key}.num: expected a positive integer, got {n!r}")
+        if v.get("log", False):
+            if not (a > 0 and b > 0):
+                raise ScenarioError(f"{key}: a log range needs start, stop > 0")
+            return np.geomspace(a, b, n)
+        return np.linspace(a, b, n)
+    arr = _numbers(v, key)
+    if arr.ndim not in (1, 2) or arr.shape[0] < 1:
+        raise ScenarioError(f"{key}: expected a non-empty list or a {{start, stop, num}} range")
+    return arr
+
+
+def load_scenario(path) -> Scenario:
+    """Read and validate a scenario TOML file (see the module docstring)."""
+    from ._actuation import rss_constant, rss_piecewise, rss_step
+    from ._params import Params
+    from ._units import from_physical
+
+    path = Path(path)
+    try:
+        doc = _toml.loads(path.read_text())
+    except FileNotFoundError:
+        raise ScenarioError(f"{path}: no such scenario file") from None
+    except _toml.TOMLDecodeError as e:
+        raise ScenarioError(f"{path}: not valid TOML: {e}") from None
+    for k in doc:
+        if k not in _TOP:
+            raise ScenarioError(f"{k}: unknown top-level key or table; allowed: {', '.join(_TOP)}")
+    title = str(doc.get("title", path.stem))
+    scaled = _table(doc, "params", _PARAMS)
+    phys = _table(doc, "physical", _PHYSICAL)
+    if bool(scaled) == bool(phys):
+        raise ScenarioError("give exactly one of [params] (scaled) or [physical] (SI units)")
+    rss_t = _table(doc, "rss", _RSS, required=True)
+    run = _table(doc, "run", _RUN, required=True)
+    out = _table(doc, "output", _OUTPUT)
+    sw = doc.get("sweep", {})
+    if not isinstance(sw, dict):
+        raise ScenarioError("sweep: expected a table [sweep]")
+    notes = []
+
+    spu = run.get("steps_per_unit", 50)
+    if isinstance(spu, bool) or not isinstance(spu, int) or spu < 1:
+        raise ScenarioError(f"[run] steps_per_unit: expected a positive integer, got {spu!r}")
+    snap = run.get("snap", False)
+    if not isinstance(snap, bool):
+        raise ScenarioError(f"[run] snap: expected true or false, got {snap!r}")
+
+    scales = rss_limit = None
+    if scaled:
+        if "segments" not in scaled:
+            raise ScenarioError("[params] segments: missing (the scaled segment lengths, λ_(1) = 1)")
+        kw = {}
+        for k, v in scaled.items():
+            if k == "segments":
+                kw[k] = tuple(_numbers(v, f"[params] {k}").ravel())
+            elif k == "clearance":
+                kw[k] = _numbers(v, f"[params] {k}")
+            else:
+                kw[k] = _number(v, f"[params] {k}")
+        kw.setdefault("clearance", () if len(kw["segments"]) == 1 else 0.0)
+        if snap:
+            kw["segments"], note = _snap(kw["segments"], spu)
+            notes += note
+        try:
+            params = Params(**kw)
+        except ValueError as e:
+            raise ScenarioError(f"[params]: {e}") from None
+    else:
+        kw = {}
+        for k, v in phys.items():
+            if k in ("segment_lengths", "stabilizer_positions", "interface", "clearance"):
+                kw[k] = tuple(_numbers(v, f"[physical] {k}").ravel()) if k != "clearance" else _numbers(
+                    v, f"[physical] {k}")
+            else:
+                kw[k] = _number(v, f"[physical] {k}")
+        try:
+            setup = from_physical(**kw)
+        except TypeError as e:
+            raise ScenarioError(f"[physical]: {e}") from None
+        except ValueError as e:
+            raise ScenarioError(f"[physical]: {e}") from None
+        params, scales, rss_limit = setup.params, setup.scales, setup.rss_limit
+        if snap:
+            segs, note = _snap(params.segments, spu)
+            notes += note
+            params = params.replace(segments=segs)
+
+    ell = None if scales is None else float(scales.length)
+
+    def length_of(key_scaled, key_m, table, tname, required=False):
+        if key_scaled in table and key_m in table:
+            raise ScenarioError(f"[{tname}]: give {key_scaled} or {key_m}, not both")
+        if key_m in table:
+            if ell is None:
+                raise ScenarioError(f"[{tname}] {key_m}: metres need a [physical] scenario (use {key_scaled})")
+            return _number(table[key_m], f"[{tname}] {key_m}", positive=True) / ell
+        if key_scaled in table:
+            return _number(table[key_scaled], f"[{tname}] {key_scaled}", positive=True)
+        if required:
+            raise ScenarioError(f"[{tname}] {key_scaled}: missing")
+        return None
+
+    length = length_of("length", "length_m", run, "run", required=True)
+    n = length * spu
+    if abs(n - round(n)) > 1e-6 * max(1, n):
+        length = round(n) / spu
+        notes.append(f"length rounded to {length:g} ℓ1 (a whole number of steps)")
+
+    def force(key_scaled, key_kn, shape_ok):
+        if key_scaled in rss_t and key_kn in rss_t:
+            raise ScenarioError(f"[rss]: give {key_scaled} or {key_kn}, not both")
+        if key_kn in rss_t:
+            if scales is None:
+                raise ScenarioError(f"[rss] {key_kn}: kN need a [physical] scenario (use {key_scaled})")
+            f = _numbers(rss_t[key_kn], f"[rss] {key_kn}") * 1e3 / float(scales.force)
+            name = key_kn
+        elif key_scaled in rss_t:
+            f, name = _numbers(rss_t[key_scaled], f"[rss] {key_scaled}"), key_scaled
+        else:
+            return None
+        if not shape_ok(f.shape):
+            raise ScenarioError(f"[rss] {name}: wrong shape {f.shape}")
+        if rss_limit is not None and np.any(np.linalg.norm(np.atleast_2d(f), axis=-1) > float(rss_limit) * (1 + 1e-6)):
+            raise ScenarioError(f"[rss] {name}: exceeds the actuator limit rss_limit_kn")
+        return f
+
+    f1 = force("force", "force_kn", lambda s: s == (2,))
+    fs = force("forces", "forces_kn", lambda s: len(s) == 2 and s[1] == 2)
+    step_at = length_of("step_at", "step_at_m", rss_t, "rss")
+    breaks = None
+    if "breaks" in rss_t or "breaks_m" in rss_t:
+        if "breaks_m" in rss_t:
+            if ell is None:
+                raise ScenarioError("[rss] breaks_m: metres need a [physical] scenario (use breaks)")
+            breaks = _numbers(rss_t["breaks_m"], "[rss] breaks_m") / ell
+        else:
+            breaks = _numbers(rss_t["breaks"], "[rss] breaks")
+    if fs is not None:
+        if breaks is None or f1 is not None or step_at is not None:
+            raise ScenarioError("[rss] forces: give forces together with breaks (and no force/step_at)")
+        try:
+            rss = rss_piecewise(tuple(breaks.ravel()), fs)
+        except ValueError as e:
+            raise ScenarioError(f"[rss] breaks/forces: {e}") from None
+    elif f1 is not None:
+        if breaks is not None:
+            raise ScenarioError("[rss] breaks: needs forces (one more than breaks)")
+        rss = rss_step(step_at, tuple(f1)) if step_at is not None else rss_constant(tuple(f1))
+    else:
+        raise ScenarioError("[rss]: give force (constant, or with step_at) or breaks + forces")
+
+    if "initial_inclination" in run and "initial_inclination_deg" in run:
+        raise ScenarioError("[run]: give initial_inclination or initial_inclination_deg, not both")
+    inc = _number(run["initial_inclination"], "[run] initial_inclination") if "initial_inclination" in run else (
+        math.radians(_number(run.get("initial_inclination_deg", 0.0), "[run] initial_inclination_deg")))
+    azi = _number(run.get("azimuth_deg", 0.0), "[run] azimuth_deg")
+    f32 = run.get("float32", False)
+    if not isinstance(f32, bool):
+        raise ScenarioError(f"[run] float32: expected true or false, got {f32!r}")
+
+    out_dir = out.get("dir", "bpm_run")
+    if not isinstance(out_dir, str) or not out_dir:
+        raise ScenarioError(f"[output] dir: expected a folder name, got {out_dir!r}")
+    interval = _number(out.get("survey_interval_m", 30.0), "[output] survey_interval_m", positive=True)
+
+    grid, opts = {}, {}
+    for k, v in sw.items():
+        if k in _SWEEP_OPTS:
+            opts[k] = v
+        elif k in _PARAMS[1:]:
+            grid[k] = _axis(v, f"[sweep] {k}")
+        else:
+            raise ScenarioError(f"[sweep] {k}: unknown key; allowed: {', '.join(_PARAMS[1:] + _SWEEP_OPTS)}")
+    if "length" in opts:
+        L = _number(opts["length"], "[sweep] length", positive=True)
+        opts["length"] = round(L * spu) / spu
+    if "window" in opts:
+        opts["window"] = _number(opts["window"], "[sweep] window", positive=True)
+    if "chunk_size" in opts and (isinstance(opts["chunk_size"], bool) or not isinstance(opts["chunk_size"], int)
+                                 or opts["chunk_size"] < 1):
+        raise ScenarioError(f"[sweep] chunk_size: expected a positive integer, got {opts['chunk_size']!r}")
+
+    from ._step import make_grid
+
+    try:
+        make_grid(params.segments, spu)
+    except ValueError as e:
+        raise ScenarioError(f"[run] steps_per_unit: {e} (or set snap = true)") from None
+    return Scenario(title, params, rss, float(length), int(spu), float(inc), azi, scales, rss_limit, out_dir,
+                    interval, grid, opts, f32, notes)
+
+
+def _snap(segments, spu):
+    segs = tuple(max(1, round(s * spu)) / spu for s in segments)
+    segs = (1.0,) + segs[1:]
+    notes = [f"BHA lengths snapped to the grid: λ = {tuple(round(s, 6) for s in segs)} (was "
+             f"{tuple(round(s, 6) for s in segments)})"] if segs != tuple(segments) else []
+    return segs, notes

@@ -1,0 +1,100 @@
+import csv
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import bpm_jax as bpm
+from bpm_jax.__main__ import main
+from bpm_jax._scenario import ScenarioError, load_scenario
+
+SCEN = Path(bpm.__file__).parent / "scenarios"
+
+
+def _rows(path):
+    with open(path) as fh:
+        next(fh)
+        return list(csv.DictReader(fh))
+
+
+def _edit(tmp_path, name, old, new):
+    text = (SCEN / name).read_text()
+    assert old in text
+    p = tmp_path / name
+    p.write_text(text.replace(old, new))
+    return p
+
+
+def test_run_scaled_scenario_matches_simulate(tmp_path, capsys):
+    p = _edit(tmp_path, "benchmark_step.toml", "length = 10.0", "length = 3.0")
+    assert main(["run", str(p), "--out", str(tmp_path / "o")]) == 0
+    assert "wrote" in capsys.readouterr().out
+    rows = _rows(tmp_path / "o" / "trajectory.csv")
+    sc = load_scenario(p)
+    tr = bpm.simulate(sc.params, sc.rss, 3.0, 50)
+    assert len(rows) == 151
+    assert float(rows[-1]["hole_inclination"]) == pytest.approx(float(tr.hole_inclination[-1]), rel=1e-9)
+    for f in ("step_response.png", "well_path.png"):
+        assert (tmp_path / "o" / f).stat().st_size > 1000
+
+
+def test_run_physical_scenario_writes_field_units_and_survey(tmp_path):
+    p = _edit(tmp_path, "table31_physical.toml", "length_m = 300.0", "length_m = 60.0")
+    assert main(["run", str(p), "--out", str(tmp_path / "o")]) == 0
+    rows = _rows(tmp_path / "o" / "trajectory.csv")
+    assert float(rows[-1]["md_m"]) == pytest.approx(60.0, abs=3.66 / 20)
+    sv = bpm.read_survey_csv(tmp_path / "o" / "survey.csv")
+    assert np.asarray(sv.md)[0] == 0.0 and np.asarray(sv.md)[1] == pytest.approx(30.0)
+    assert np.asarray(sv.inclination)[-1] > 30.0  # 16 kN builds
+    sc = load_scenario(p)
+    assert sc.params.rss_position == pytest.approx(0.6 / 3.66)
+
+
+def test_sweep_command_writes_metrics_and_map(tmp_path, capsys):
+    p = _edit(tmp_path, "benchmark_step.toml", "num = 12", "num = 3")
+    p.write_text(p.read_text().replace("num = 8", "num = 2").replace("length = 40.0", "length = 8.0")
+                 .replace("window = 10.0", "window = 2.0"))
+    assert main(["sweep", str(p), "--out", str(tmp_path / "o"), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "6 cases" in out
+    rows = _rows(tmp_path / "o" / "sweep.csv")
+    assert len(rows) == 6 and {"eta_pi", "clearance", "status", "growth_rate", "contact_fraction_1"} <= set(rows[0])
+    assert (tmp_path / "o" / "stability_map.png").exists()
+
+
+@pytest.mark.parametrize("old,new,match", [
+    ("eta_pi = 0.2\n", "eta_pi = 0.2\netapi = 1\n", r"\[params\] etapi: unknown key"),
+    ("eta_pi = 0.2\n", "eta_pi = \"fast\"\n", r"\[params\] eta_pi: expected a finite number"),
+    ("eta_pi = 0.2\n", "eta_pi = -0.2\n", r"\[params\].*eta_pi"),
+    ("[rss]\nstep_at = 1.0\nforce = [0.02, 0.0]\n", "", r"\[rss\]: missing table"),
+    ("force = [0.02, 0.0]", "force = [0.02]", r"\[rss\] force: wrong shape"),
+    ("steps_per_unit = 50", "steps_per_unit = 7.5", r"\[run\] steps_per_unit: expected a positive integer"),
+    ("[output]", "[outputs]", r"outputs: unknown top-level key"),
+    ("clearance = { start", "clearanc = { start", r"\[sweep\] clearanc: unknown key"),
+    ("length = 10.0", "length_m = 10.0", r"metres need a \[physical\] scenario"),
+])
+def test_bad_scenarios_name_the_key(tmp_path, old, new, match):
+    p = _edit(tmp_path, "benchmark_step.toml", old, new)
+    with pytest.raises(ScenarioError, match=match):
+        load_scenario(p)
+
+
+def test_bad_physical_scenarios_and_cli_exit_code(tmp_path, capsys):
+    p = _edit(tmp_path, "table31_physical.toml", "force_kn = [16.0, 0.0]", "force_kn = [20.0, 0.0]")
+    with pytest.raises(ScenarioError, match="actuator limit"):
+        load_scenario(p)
+    assert main(["run", str(p)]) == 2
+    assert "actuator limit" in capsys.readouterr().err
+    q = _edit(tmp_path, "table31_physical.toml", "snap = true", "snap = false")
+    q.write_text(q.read_text().replace("segment_lengths = [3.66, 3.66]", "segment_lengths = [3.66, 5.0]"))
+    with pytest.raises(ScenarioError, match="steps_per_unit.*snap = true"):
+        load_scenario(q)
+    q.write_text(q.read_text().replace("snap = false", "snap = true"))
+    sc = load_scenario(q)
+    assert sc.params.segments == (1.0, 1.35) and "snapped" in sc.notes[0]  # 5.0/3.66 = 1.366 → 27/20
+    r = tmp_path / "both.toml"
+    shutil.copy(SCEN / "table31_physical.toml", r)
+    r.write_text(r.read_text() + "\n[params]\nsegments = [1.0, 1.0]\n")
+    with pytest.raises(ScenarioError, match="exactly one of"):
+        load_scenario(r)
