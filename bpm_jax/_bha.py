@@ -66,16 +66,23 @@ def uniform_load_deflection(s, lam):
 def contact_compliance(segments) -> np.ndarray:
     """Compliance ``C`` (shape ``(n-1, n-1)``) of the non-ideal stabilizers: ``δ = q + C F``.
 
-    Static (NumPy): it depends only on the segment lengths. Symmetric positive
-    definite. Acts identically on both planes.
+    Static (NumPy) for a tuple of segment lengths: it depends only on them.
+    Symmetric positive definite. Acts identically on both planes. A JAX array of
+    segment lengths gives a traced (differentiable) result.
     """
-    s = np.cumsum(np.asarray(segments, dtype=float))
-    lam = float(s[-1])
+    xp = _xp(segments)
+    s = xp.cumsum(xp.asarray(segments, dtype=float) if xp is np else jnp.asarray(segments))
+    lam = s[-1]
     si = s[:-1]
-    lo = np.minimum(si[:, None], si[None, :])
-    hi = np.maximum(si[:, None], si[None, :])
+    lo = xp.minimum(si[:, None], si[None, :])
+    hi = xp.maximum(si[:, None], si[None, :])
     reac = si[None, :] ** 2 * (3 * lam - si[None, :]) / (2 * lam**3)
     return 0.5 * lo**2 * (3 * hi - lo) - reac * 0.5 * si[:, None] ** 2 * (3 * lam - si[:, None])
+
+
+def _xp(segments):
+    """NumPy for static segment tuples (constants folded at trace time), jnp for arrays."""
+    return np if isinstance(segments, (tuple, list, np.ndarray)) else jnp
 
 
 class BhaResponse(NamedTuple):
@@ -92,7 +99,8 @@ def bha_statics(segments, g, rss_force, rss_position, distributed_load, contact_
 
     **Arguments:**
 
-    - `segments`: static tuple of segment lengths λ_(k).
+    - `segments`: static tuple of segment lengths λ_(k) (or a JAX array of them, for
+      the linear analysis's derivatives and vmaps over λ values).
     - `g`: ``(n, 2)`` chord angles relative to the bit, ``g_k = ⟨Θ⟩_(k) − θ0``.
     - `rss_force`: ``(2,)`` RSS pad force on the BHA at ``s = Δ``.
     - `rss_position`: Δ.
@@ -102,9 +110,10 @@ def bha_statics(segments, g, rss_force, rss_position, distributed_load, contact_
 
     **Returns:** a `BhaResponse`.
     """
-    seg = np.asarray(segments, dtype=float)
-    s = np.cumsum(seg)
-    lam = float(s[-1])
+    xp = _xp(segments)
+    seg = np.asarray(segments, dtype=float) if xp is np else jnp.asarray(segments)
+    s = xp.cumsum(seg)
+    lam = s[-1]
     si = s[:-1]
     m = len(si)
     g = jnp.asarray(g)
@@ -133,7 +142,7 @@ def bha_statics(segments, g, rss_force, rss_position, distributed_load, contact_
     ideal_force = -bit_force - f_rss - jnp.sum(fc, axis=0) - lam * q
     if m:
         # Σ_{k≤i} λ_k g_k  (i = 1..m)
-        lower = np.tril(np.ones((m, len(seg))), k=0) * seg[None, :]
+        lower = xp.tril(xp.ones((m, len(seg))), k=0) * seg[None, :]
         base = jnp.einsum("ik,kp->ip", lower, g)
         shape = (si**3 - 3.0 * lam * si**2) / (2.0 * lam**3)
         q_def = (

@@ -32,7 +32,7 @@ import numpy as np
 
 from ._bha import bha_statics, contact_compliance
 from ._bit import bit_rate, hole_direction
-from ._params import Params
+from ._params import Params, _values
 
 __all__ = ["contact_tangent", "characteristic_matrix", "generator_matrix", "linear_boundaries", "stability_boundary", "StabilityBoundary", "linear_stability", "critical_eta_pi", "StabilityResult", "HopfPoint"]
 
@@ -59,20 +59,41 @@ def contact_tangent(params: Params, rss_force, inclination=0.0):
     return jax.jacfwd(lambda q: solve_contact(q, C, R, ss.contact_force))(q_ss)
 
 
+def _segment_values(params, segments, contact):
+    """The segment lengths to use: the static ones, or a traced/array override of
+    the same length (for vmaps and derivatives over λ values)."""
+    if segments is None:
+        return params.segments
+    if contact == "steady":
+        raise ValueError('segments= overrides work with contact="ideal" or "free" (the steady state needs static '
+                         'segments: rebuild Params instead)')
+    seg = jnp.asarray(segments, dtype=jnp.result_type(float))
+    if seg.shape != (params.n_stabilizers,):
+        raise ValueError(f"segments must have shape ({params.n_stabilizers},), got {seg.shape}")
+    v = _values(segments)
+    if v is not None and (abs(v[0] - 1.0) > 1e-12 or np.any(v <= 0) or not np.all(np.isfinite(v))):
+        raise ValueError(f"segments {v.tolist()} must be finite, > 0, with λ_(1) = 1")
+    return seg
+
+
 def characteristic_matrix(params: Params, s, contact: str = "ideal", inclination=0.0, rss_force=None,
-                          tangent=None):
+                          tangent=None, *, segments=None):
     """``Δ(s)`` (4 × 4 complex) acting on ``(v2, v3, w2, w3)``; ``det Δ(s) = 0`` at roots.
 
     For ``contact="steady"`` give the constant `rss_force` (or a precomputed
-    `tangent` from `contact_tangent`).
+    `tangent` from `contact_tangent`). `segments` optionally overrides the values
+    of ``params.segments`` (same length, λ_(1) = 1) with an array that may be
+    traced, so the linear analysis vmaps and differentiates over λ values
+    (ideal and free contact).
     """
     _check_contact(contact)
+    segs = _segment_values(params, segments, contact)
     if contact == "steady" and tangent is None:
         if rss_force is None:
             raise ValueError('contact="steady" needs rss_force (the constant RSS force of the steady state)')
         tangent = contact_tangent(params, rss_force, inclination)
-    seg = np.asarray(params.segments)
-    sk = np.concatenate([[0.0], np.cumsum(seg)])
+    seg = jnp.asarray(segs)
+    sk = jnp.concatenate([jnp.zeros(1, seg.dtype), jnp.cumsum(seg)])
     s = jnp.asarray(s, dtype=complex)
     small = jnp.abs(s) < 1e-12
     s_safe = jnp.where(small, 1.0, s)
@@ -81,36 +102,37 @@ def characteristic_matrix(params: Params, s, contact: str = "ideal", inclination
     for j in range(4):
         u = jnp.zeros(4, dtype=complex).at[j].set(1.0)
         v, w = u[:2], u[2:]
-        rate, direction = _linear_law(params, phi[:, None] * v[None, :], w, contact, inclination, tangent)
+        rate, direction = _linear_law(params, phi[:, None] * v[None, :], w, contact, inclination, tangent, segs)
         cols.append(jnp.concatenate([s * w - rate, v - direction]))
     return jnp.stack(cols, axis=1)
 
 
-def _linear_law(params, chords, w, contact, inclination, tangent):
+def _linear_law(params, chords, w, contact, inclination, tangent, segments=None):
     """Linearised bit law for chord-mean perturbations `chords` (n, 2) and bit
     perturbation `w` (2,): returns (dθ0/dξ, Θ0), both linear in the inputs."""
     m = params.n_nonideal
     dt = chords.dtype
-    C = jnp.asarray(contact_compliance(params.segments), dtype=dt)
+    segments = params.segments if segments is None else segments
+    C = jnp.asarray(contact_compliance(segments), dtype=dt)
     zf = jnp.zeros((m, 2), dtype=dt)
     zr = jnp.zeros((2,), dtype=dt)
     g = chords - w[None, :]
     load = jnp.stack([-params.weight * jnp.cos(inclination) * chords[0, 0], 0.0 * chords[0, 0]])
-    free = bha_statics(params.segments, g, zr, params.rss_position, load, zf)
+    free = bha_statics(segments, g, zr, params.rss_position, load, zf)
     if contact == "ideal" and m:
         fc = -jnp.linalg.solve(C, free.deflection)
     elif contact == "steady" and m:
         fc = jnp.einsum("iajb,jb->ia", jnp.asarray(tangent, dtype=dt), free.deflection)
     else:
         fc = zf
-    r = bha_statics(params.segments, g, zr, params.rss_position, load, fc)
+    r = bha_statics(segments, g, zr, params.rss_position, load, fc)
     # the bit law of the simulator
     rate = bit_rate(r.bit_moment, params.eta_pi, params.epsilon, params.flip)
     return rate, hole_direction(w, r.bit_force, params.eta_pi, params.walk)
 
 
-def _det(params, s, contact, inclination, tangent=None):
-    return jnp.linalg.det(characteristic_matrix(params, s, contact, inclination, tangent=tangent))
+def _det(params, s, contact, inclination, tangent=None, segments=None):
+    return jnp.linalg.det(characteristic_matrix(params, s, contact, inclination, tangent=tangent, segments=segments))
 
 
 def _newton_roots(params, starts, contact, inclination, iterations, tangent):
@@ -305,11 +327,12 @@ class HopfPoint(NamedTuple):
 
 
 def critical_eta_pi(params: Params, contact: str = "ideal", rss=None, *, guess=(0.15, 4.7), inclination=0.0,
-                    iterations: int = 30) -> HopfPoint:
+                    iterations: int = 30, segments=None) -> HopfPoint:
     """Hopf point: solve ``det Δ(iω; ηΠ) = 0`` for real ``(ηΠ, ω)`` by Newton's method.
 
     Jittable and vmappable over the other parameters (ε, Δ, walk, flip, weight,
-    segment values through `params`). `guess` = (ηΠ, ω) starts the iteration (the
+    and the λ values through `segments`, an array overriding ``params.segments``
+    for ideal and free contact). `guess` = (ηΠ, ω) starts the iteration (the
     benchmark's crossing by default); continue from a neighbour when sweeping. The
     ηΠ of `params` is ignored. Multiply `pitch` by ℓ1 for metres. For
     ``contact="steady"`` the steady state of the constant force `rss` is recomputed
@@ -318,11 +341,12 @@ def critical_eta_pi(params: Params, contact: str = "ideal", rss=None, *, guess=(
     _check_contact(contact)
     if contact == "steady" and rss is None:
         raise ValueError('contact="steady" needs rss (the constant RSS force of the steady state)')
+    segs = None if segments is None else _segment_values(params, segments, contact)
 
     def F(x):
         p = params._replace_unchecked(eta_pi=x[0])
         tangent = contact_tangent(p, rss, inclination) if contact == "steady" else None
-        d = _det(p, 1j * x[1], contact, inclination, tangent)
+        d = _det(p, 1j * x[1], contact, inclination, tangent, segs)
         return jnp.stack([d.real, d.imag])
 
     def body(_, x):

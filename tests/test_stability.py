@@ -137,3 +137,20 @@ def test_stability_boundary_finds_onsets_and_limits_of_the_steady_contact():
     s_above = bpm.linear_stability(q.replace(eta_pi=mid.onset + 0.01), "steady", rss=F, n_roots=1).roots[0]
     assert r.growth_rate[0] > 0.01 and not r.stable[0]
     assert r.growth_rate[1] == pytest.approx(s_above.real, rel=0.1)
+
+
+def test_critical_eta_pi_vmaps_over_segment_values():
+    # traced λ values give the same onset as rebuilding Params with static segments
+    lam2 = jnp.array([0.8, 1.0, 1.25])
+    f = jax.jit(jax.vmap(lambda l2: bpm.critical_eta_pi(bench(), segments=jnp.stack([1.0, l2])).eta_pi))
+    batched = np.asarray(f(lam2))
+    for i, l2 in enumerate([0.8, 1.0, 1.25]):
+        ref = float(bpm.critical_eta_pi(bench(segments=(1.0, l2))).eta_pi)
+        assert batched[i] == pytest.approx(ref, rel=1e-10)
+    # and it differentiates: d ηΠ*/d λ2 against a central difference
+    g = jax.grad(lambda l2: bpm.critical_eta_pi(bench(), segments=jnp.stack([1.0, l2])).eta_pi)(1.0)
+    fd = (float(bpm.critical_eta_pi(bench(segments=(1.0, 1.001))).eta_pi)
+          - float(bpm.critical_eta_pi(bench(segments=(1.0, 0.999))).eta_pi)) / 0.002
+    assert float(g) == pytest.approx(fd, rel=1e-4)
+    with pytest.raises(ValueError, match="λ_\\(1\\) = 1"):
+        bpm.critical_eta_pi(bench(), segments=[2.0, 1.0])
