@@ -34,7 +34,10 @@ def read_rows(buffer, index, delays):
         jax.lax.dynamic_index_in_dim(buffer, (index - d) % size, axis=0, keepdims=False)
         for d in delays
     ]
-    return jnp.stack(rows, axis=0)
+    # The barrier keeps XLA from fusing these reads into work scheduled after the
+    # step's in-place row write, which made it copy the whole buffer twice per step
+    # (8.3 vs 18.3 µs per step at 3200 rows; the cost is now flat in the length).
+    return jax.lax.optimization_barrier(jnp.stack(rows, axis=0))
 
 
 def write_row(buffer, index, row):
