@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import os
 import sys
 from pathlib import Path
 
@@ -33,6 +34,10 @@ def _parser():
         r.add_argument("scenario", help="scenario TOML file")
         r.add_argument("--out", default=None, help="output folder (default: the scenario's [output] dir)")
         r.add_argument("--quiet", action="store_true", help="no progress bar")
+        if name == "sweep":
+            r.add_argument("--cpu-devices", type=int, default=os.cpu_count() or 1,
+                           help="on a CPU, split it into this many JAX devices so the sweep's shards run on "
+                                "every core (default: the core count; ignored if XLA_FLAGS already sets it)")
     return parser
 
 
@@ -139,7 +144,9 @@ def _sweep(sc, out: Path, quiet: bool) -> list[Path]:
         plt.close(fig)
         written.append(out / "stability_map.png")
     counts = {s: int(np.sum(res.status_names() == s)) for s in ("settled", "decaying", "bounded", "growing", "blew_up")}
-    print(f"{sc.title}: {int(np.prod(res.shape))} cases; " + ", ".join(f"{k} {v}" for k, v in counts.items()))
+    import jax
+
+    print(f"{sc.title}: {int(np.prod(res.shape))} cases on {len(jax.devices())} device(s); " + ", ".join(f"{k} {v}" for k, v in counts.items()))
     return written
 
 
@@ -149,6 +156,11 @@ def main(argv=None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
+    if getattr(args, "cpu_devices", 1) > 1 and "host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+        # must happen before JAX starts its backend (the CLI is an application; the
+        # library itself never sets flags)
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                                   f" --xla_force_host_platform_device_count={args.cpu_devices}").strip()
     import jax
 
     if args.command == "demo":

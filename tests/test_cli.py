@@ -57,7 +57,7 @@ def test_sweep_command_writes_metrics_and_map(tmp_path, capsys):
                  .replace("window = 10.0", "window = 2.0"))
     assert main(["sweep", str(p), "--out", str(tmp_path / "o"), "--quiet"]) == 0
     out = capsys.readouterr().out
-    assert "6 cases" in out
+    assert "6 cases on" in out
     rows = _rows(tmp_path / "o" / "sweep.csv")
     assert len(rows) == 6 and {"eta_pi", "clearance", "status", "growth_rate", "contact_fraction_1"} <= set(rows[0])
     assert (tmp_path / "o" / "stability_map.png").exists()
