@@ -8,6 +8,7 @@ R̃* = 0. bpm_jax runs at steps_per_unit = 50 (its default) unless a row says ot
 
 from __future__ import annotations
 
+import json
 import time
 
 import jax
@@ -641,6 +642,28 @@ def stability_map(ctx: Context):
             best = min(best, ts["seconds"])
         except Exception as exc:  # noqa: BLE001 - an API still in flux must not break the run
             ctx.notes.append(f"bpm.sweep(params, rss, length, spu, grid=...) failed: {exc!r}")
+    if not ctx.float32:
+        # the same sweep with the CPU split into one JAX device per core (sharded chunks)
+        import os
+        import subprocess
+        import sys
+
+        ncpu = os.cpu_count() or 1
+        if ncpu > 1:
+            env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={ncpu}", JAX_PLATFORMS="cpu")
+            root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+            env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
+            proc = subprocess.run([sys.executable, "-m", "benchmarks.map_devices", str(G), str(L), str(spu)],
+                                  env=env, capture_output=True, text=True, cwd=root)
+            if proc.returncode == 0:
+                out = json.loads(proc.stdout.strip().splitlines()[-1])
+                ctx.row(name, f"bpm.sweep, {out['devices']} host devices", f"spu={spu}, sharded chunks",
+                        seconds=out["seconds"], compile_s=max(out["first"] - out["seconds"], 0.0),
+                        throughput=G * G * (T - 1) / out["seconds"], unit="case-steps/s", repeats=2,
+                        note="XLA_FLAGS=--xla_force_host_platform_device_count (bpm-jax sweep sets it)")
+                best = min(best, out["seconds"])
+            else:
+                ctx.notes.append(f"multi-device map failed: {proc.stderr[-500:]}")
     if not ctx.float32 and not ctx.quick:
         ctx.target("stability map 64×64, ξ ∈ [0, 50], spu = 100 < 10 s (best path)", best, 10, "s", "<=")
 
