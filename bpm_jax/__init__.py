@@ -17,8 +17,15 @@ from ._bit import bit_rate as bit_rate
 from ._bit import hole_direction as hole_direction
 from ._bit import rotate as rotate
 from ._contact import contact_residual as contact_residual
+from ._contact import smooth_single_contact as smooth_single_contact
 from ._contact import single_contact as single_contact
 from ._contact import solve_contact as solve_contact
+from ._inverse import DirectionRecord as DirectionRecord
+from ._inverse import FitResult as FitResult
+from ._inverse import PlanResult as PlanResult
+from ._inverse import SteeringTarget as SteeringTarget
+from ._inverse import fit_params as fit_params
+from ._inverse import plan_rss as plan_rss
 from ._params import Params as Params
 from ._rollout import DEFAULT_STEPS_PER_UNIT as DEFAULT_STEPS_PER_UNIT
 from ._rollout import Trajectory as Trajectory
@@ -47,6 +54,7 @@ from ._survey import read_survey_csv as read_survey_csv
 from ._survey import survey as survey
 from ._survey import survey_from_stations as survey_from_stations
 from ._survey import tangent_to_angles as tangent_to_angles
+from ._survey import tangent_to_direction as tangent_to_direction
 from ._survey import well_path as well_path
 from ._survey import write_survey_csv as write_survey_csv
 from ._sweep import STATUS as STATUS

@@ -33,6 +33,25 @@ size 2(n−1)), never a derivative of the iterations. On the wall the tangent sl
 along it (the wall curvature adds a tangential stiffness ``R_i/|F_i|``); a free
 stabilizer has zero force tangent. At a contact switch (zero force on the wall
 exactly) the derivative is one-sided: the free branch is returned.
+
+**Smoothed contact** (optional, ``smoothing = μ > 0``, a force scale in units of
+F*). The hard wall is replaced by the soft, compliance-independent law
+
+``δ_i = −R_i F_i / (|F_i| + μ)``
+
+(a stabilizer pressed with force ``|F|`` sits at ``R|F|/(|F| + μ)`` from the
+centre: at half its clearance for ``|F| = μ``, nearly on the wall for ``|F| ≫ μ``).
+It is the optimality condition of the same problem with ``R_i|F_i|`` replaced by the
+smooth convex ``R_i (|F_i| − μ log(1 + |F_i|/μ))``, so the solution is unique and the
+same Gauss–Seidel sweeps solve it; for one isotropic stabilizer (``c`` scalar)
+
+``c|F| = ½ [(p − cμ) + sqrt((p − cμ)² + 4cμ|q|)]``,  ``p = |q| − R``,
+
+a hyperbolic softplus of ``max(|q| − R, 0)`` of width ≈ sqrt(cμR). The forces are
+continuously differentiable in ``q, C, R, μ`` everywhere (no switch), and converge to
+the exact law as ``μ → 0`` (error O(μ) away from switches, O(sqrt(μR/c)) at one). An
+ideal stabilizer (``R = 0``) is unaffected. The tangent is the implicit function
+theorem on the smooth residual ``G(F) = q + C F + R F/(|F| + μ)``.
 """
 
 from __future__ import annotations
@@ -41,8 +60,13 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+from jax.ad_checkpoint import checkpoint_name
 
-__all__ = ["solve_contact", "contact_residual", "single_contact", "isotropic_compliance"]
+#: Name of the contact solution inside the solver's tangent rule (for `jax.checkpoint` policies).
+CONTACT_NAME = "bpm_contact_force"
+
+__all__ = ["solve_contact", "contact_residual", "single_contact", "smooth_single_contact", "isotropic_compliance"]
 
 
 def isotropic_compliance(C):
@@ -93,17 +117,52 @@ def single_contact(q, block, R):
     return jnp.where(on[..., None], F, 0.0)
 
 
+def smooth_single_contact(q, block, R, mu, newton: int = 2):
+    """Smoothed single-stabilizer solution of ``q + c F + R F/(|F| + μ) = 0``.
+
+    For ``c = a + bJ`` (``a > 0``): ``F =
+    −q/(c + s)`` with ``s = R/(|F| + μ)`` and ``t = |F|`` the root of
+    ``t |c + R/(t + μ)| = |q|`` (monotone). For ``b = 0`` the root is the closed
+    form ``t = 2μ|q|/(B + sqrt(B² + 4aμ|q|))``, ``B = aμ + R − |q|``; `newton`
+    Newton steps from it take ``b ≠ 0`` (the stage compliances, |b| ≪ a) into
+    account. Smooth in all arguments for ``μ > 0``.
+    """
+    a, b = _complex_parts(block)
+    r = _safe_norm(q)
+    B = a * mu + R - r
+    D = jnp.sqrt(B * B + 4.0 * a * r * mu)
+    # two forms of the same root, each free of cancellation on its side (B + D > 0 always)
+    t = jnp.where(B > 0, 2.0 * mu * r / jnp.where(B > 0, B + D, 1.0), (D - B) / (2.0 * a))
+    for _ in range(newton):
+        s = R / (t + mu)
+        ws = a + s
+        w = jnp.sqrt(ws * ws + b * b)
+        dphi = w - t * ws * R / ((t + mu) ** 2 * w)  # > 0: the root is unique
+        t = t - (t * w - r) / dphi
+    s = R / (t + mu)
+    wr = a + s
+    wi = b
+    w2 = wr * wr + wi * wi
+    q2 = q[..., 0]
+    q3 = q[..., 1]
+    return -jnp.stack([(q2 * wr + q3 * wi) / w2, (q3 * wr - q2 * wi) / w2], axis=-1)
+
+
 def _matvec(Cb, F):
     return jnp.einsum("ijab,jb->ia", Cb, F)
 
 
-def contact_residual(q, Cb, R, F):
+def contact_residual(q, Cb, R, F, smoothing=None):
     """KKT residual per stabilizer, in scaled length units.
 
     ``max(penetration, |δ_i + R_i F_i/|F_i||)``: zero iff ``F`` solves the contact
-    problem. Not differentiated.
+    problem. With ``smoothing = μ`` it is the residual ``|δ_i + R_i F_i/(|F_i| + μ)|``
+    of the smoothed law instead. Not differentiated.
     """
     q, Cb, R, F = (jax.lax.stop_gradient(x) for x in (q, Cb, R, F))
+    if smoothing is not None:
+        mu = jax.lax.stop_gradient(jnp.broadcast_to(jnp.asarray(smoothing, dtype=q.dtype), R.shape))
+        return _safe_norm(_smooth_g(q, Cb, R, mu, F))
     delta = q + _matvec(Cb, F)
     pen = jnp.maximum(_safe_norm(delta) - R, 0.0)
     nF = _safe_norm(F)
@@ -248,7 +307,8 @@ def _solve(q, Cb, R, F_init, sweeps, polish):
 def _solve_jvp(sweeps, polish, primals, tangents):
     q, Cb, R, F_init = primals
     dq, dCb, dR, _ = tangents
-    F = _solve(q, Cb, R, F_init, sweeps, polish)
+    # named so a checkpointed step can keep the solution instead of re-running the solver
+    F = checkpoint_name(_solve(q, Cb, R, F_init, sweeps, polish), CONTACT_NAME)
     m = F.shape[0]
     if m == 0:
         return F, jnp.zeros_like(F)
@@ -260,7 +320,73 @@ def _solve_jvp(sweeps, polish, primals, tangents):
     return F, dF
 
 
-def solve_contact(q, compliance, clearance, init=None, *, sweeps: int = 2, polish: int = 10):
+# -- smoothed contact -----------------------------------------------------------------------
+def _smooth_g(q, Cb, R, mu, F):
+    """Residual ``δ + R F/(|F| + μ)`` of the smoothed law, ``(m, 2)``."""
+    return q + _matvec(Cb, F) + (R / (_safe_norm(F) + mu))[:, None] * F
+
+
+def _smooth_jacobian(q, Cb, R, mu, F):
+    m = F.shape[0]
+    return jax.jacfwd(lambda f: _smooth_g(q, Cb, R, mu, f.reshape(m, 2)).reshape(2 * m))(F.reshape(2 * m))
+
+
+def _smooth_gs_sweep(q, Cb, R, mu, F):
+    for i in range(q.shape[0]):
+        q_eff = q[i] + jnp.einsum("jab,jb->a", Cb[i], F) - Cb[i, i] @ F[i]
+        F = F.at[i].set(smooth_single_contact(q_eff, Cb[i, i], R[i], mu[i]))
+    return F
+
+
+def _smooth_newton(q, Cb, R, mu, F):
+    """Safeguarded Newton step on the smooth residual (kept only if it lowers it)."""
+    m = F.shape[0]
+    res = lambda f: jnp.max(_safe_norm(_smooth_g(q, Cb, R, mu, f)))
+    J = _smooth_jacobian(q, Cb, R, mu, F)
+    dF = _solve_small(J, -_smooth_g(q, Cb, R, mu, F).reshape(2 * m)).reshape(m, 2)
+    best, best_res = F, res(F)
+    for t in (0.5, 1.0):
+        cand = F + t * dF
+        r = res(cand)
+        take = jnp.all(jnp.isfinite(cand)) & (r < best_res)
+        best = jnp.where(take, cand, best)
+        best_res = jnp.where(take, r, best_res)
+    return best
+
+
+def _iterate_smooth(q, Cb, R, mu, F, sweeps, polish):
+    m = q.shape[0]
+    if m == 0:
+        return F
+    if m == 1:
+        return _smooth_gs_sweep(q, Cb, R, mu, jnp.zeros_like(F))
+    F = jax.lax.fori_loop(0, sweeps, lambda _, F: _smooth_gs_sweep(q, Cb, R, mu, F), F)
+    return jax.lax.fori_loop(
+        0, polish, lambda _, F: _smooth_gs_sweep(q, Cb, R, mu, _smooth_newton(q, Cb, R, mu, F)), F)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(5, 6))
+def _solve_smooth(q, Cb, R, mu, F_init, sweeps, polish):
+    return _iterate_smooth(q, Cb, R, mu, F_init, sweeps, polish)
+
+
+@_solve_smooth.defjvp
+def _solve_smooth_jvp(sweeps, polish, primals, tangents):
+    q, Cb, R, mu, F_init = primals
+    dq, dCb, dR, dmu, _ = tangents
+    F = checkpoint_name(_solve_smooth(q, Cb, R, mu, F_init, sweeps, polish), CONTACT_NAME)
+    m = F.shape[0]
+    if m == 0:
+        return F, jnp.zeros_like(F)
+    # implicit function theorem on G(F; q, C, R, μ) = 0: a dense 2m solve
+    J = _smooth_jacobian(q, Cb, R, mu, F)
+    _, dG = jax.jvp(lambda *a: _smooth_g(*a, F), (q, Cb, R, mu), (dq, dCb, dR, dmu))
+    dF = _solve_small(J, -dG.reshape(2 * m)).reshape(m, 2)
+    return F, dF
+
+
+def solve_contact(q, compliance, clearance, init=None, *, sweeps: int = 2, polish: int = 10,
+                  smoothing=None):
     """Wall forces on the non-ideal stabilizers.
 
     **Arguments:**
@@ -270,8 +396,12 @@ def solve_contact(q, compliance, clearance, init=None, *, sweeps: int = 2, polis
     - `clearance`: ``(m,)`` radial clearances ``R_i ≥ 0``.
     - `init`: optional ``(m, 2)`` warm start (no derivative flows through it).
     - `sweeps`, `polish`: static iteration counts (ignored for ``m = 1``, solved exactly).
+    - `smoothing`: ``None`` (default: the exact Signorini law) or a force scale
+      ``μ > 0`` (scalar or ``(m,)``, units of F*) of the smoothed law
+      ``δ_i = −R_i F_i/(|F_i| + μ)`` (module docstring); differentiable, may be traced.
 
-    **Returns:** ``F`` of shape ``(m, 2)``. Check `contact_residual` for convergence.
+    **Returns:** ``F`` of shape ``(m, 2)``. Check `contact_residual` (with the same
+    `smoothing`) for convergence.
     """
     q = jnp.asarray(q)
     m = q.shape[0]
@@ -280,8 +410,27 @@ def solve_contact(q, compliance, clearance, init=None, *, sweeps: int = 2, polis
         Cb = isotropic_compliance(Cb)
     R = jnp.broadcast_to(jnp.asarray(clearance, dtype=q.dtype), (m,))
     F0 = jnp.zeros_like(q) if init is None else jnp.asarray(init, dtype=q.dtype)
+    if smoothing is not None:
+        mu = jnp.broadcast_to(jnp.asarray(check_smoothing(smoothing), dtype=q.dtype), (m,))
+        return _solve_smooth_jit(q, Cb, R, mu, F0, int(sweeps), int(polish))
     return _solve_jit(q, Cb, R, F0, int(sweeps), int(polish))
+
+
+def check_smoothing(smoothing):
+    """Validate a concrete contact smoothing ``μ`` (must be finite and > 0); tracers pass."""
+    if smoothing is None or isinstance(smoothing, jax.core.Tracer):
+        return smoothing
+    if isinstance(smoothing, bool):
+        raise ValueError("contact_smoothing must be None or a force scale μ > 0, got a bool")
+    try:
+        v = np.asarray(smoothing, dtype=float)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"contact_smoothing must be None or a number > 0, got {smoothing!r}") from e
+    if not (np.all(np.isfinite(v)) and np.all(v > 0)):
+        raise ValueError(f"contact_smoothing μ = {v.tolist()!r} must be finite and > 0 (None turns it off)")
+    return smoothing
 
 
 # jit so eager calls compile once per shape (inside other jits it simply inlines)
 _solve_jit = jax.jit(_solve, static_argnums=(4, 5))
+_solve_smooth_jit = jax.jit(_solve_smooth, static_argnums=(5, 6))

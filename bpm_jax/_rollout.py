@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._actuation import RssSchedule, per_step_forces
+from ._contact import check_smoothing
 from ._params import Params, _values
 from ._step import StepOutput, _as_direction, _model, _step, init_state, make_grid
 
@@ -93,6 +94,8 @@ def simulate(
     initial_bit_inclination=None,
     ncp_sweeps: int = 2,
     ncp_polish: int = 10,
+    checkpoint: int | bool | None = None,
+    contact_smoothing=None,
 ) -> Trajectory:
     """Simulate the hole drilled from ξ = 0 to ξ = `length`.
 
@@ -114,6 +117,22 @@ def simulate(
       two or more non-ideal stabilizers; one is solved in closed form). The defaults
       reach residuals ≤ 1e-10 for usual spacings; stabilizers closer than ~0.5 ℓ1
       may need ``ncp_polish`` 12–16. Check `Trajectory.ncp_residual`.
+    - `checkpoint`: static; ``None`` (default) rolls out with one `lax.scan`. An
+      integer ``c`` splits the rollout into chunks of ``c`` steps (a nested scan,
+      the inner chunk under `jax.checkpoint`): reverse mode then stores the state
+      only at chunk boundaries and recomputes each chunk once, so its memory is
+      O(N/c + c) steps instead of O(N), for about one extra forward pass; within a
+      chunk each step stores only its inputs (~30 numbers) and is recomputed when
+      transposed. ``1`` keeps only that per-step part (one scan, no extra forward
+      pass; memory O(N) but ~6× less than plain, and usually the fastest gradient).
+      ``True`` picks ``c ≈ sqrt(N)``, a divisor of N where one is near (a remainder
+      chunk compiles a second copy of the step). The forward results are the same,
+      bit for bit.
+    - `contact_smoothing`: ``None`` (default: exact Signorini contact) or a force
+      scale μ > 0 (units of F*; may be traced) of the soft wall
+      ``δ_i = −R_i F_i/(|F_i| + μ)``, which makes the rollout smooth in every input
+      (exact gradients are one-sided where a contact switches). It tends to the
+      exact law as μ → 0; ``ncp_residual`` then measures the smoothed law.
 
     **Returns:** a `Trajectory` with ``N + 1`` samples. Works under `jax.jit`
     (mark `length`, `steps_per_unit` static) and `jax.vmap` over any `Params`
@@ -132,20 +151,55 @@ def simulate(
         if v is not None:
             _as_direction(v, dtype)  # validates concrete values (finite, scalar or (2,))
     init = (initial_inclination, initial_bit_inclination)
-    return _simulate(params, rss, init, grid, N, dtype)
+    chunk = _chunk_size(checkpoint, N)
+    return _simulate(params, rss, init, grid, N, dtype, chunk, check_smoothing(contact_smoothing))
 
 
-@functools.partial(jax.jit, static_argnums=(3, 4, 5))
-def _simulate(params, rss, init, grid, N, dtype):
+def _chunk_size(checkpoint, N: int) -> int | None:
+    if checkpoint is None or checkpoint is False:
+        return None
+    if checkpoint is True:
+        # a divisor of N near sqrt(N) avoids a remainder chunk (a second copy of the body)
+        r = math.sqrt(N)
+        divisors = [d for d in range(max(1, int(r / 2)), int(2 * r) + 1) if N % d == 0]
+        return min(divisors, key=lambda d: abs(math.log(d / r))) if divisors else max(1, int(round(r)))
+    if isinstance(checkpoint, (int, np.integer)) and checkpoint >= 1:
+        return int(checkpoint)
+    raise ValueError(f"checkpoint must be None, True or a number of steps ≥ 1 per chunk, got {checkpoint!r}")
+
+
+def _scan_steps(body, state, forces, chunk):
+    """``lax.scan(body, state, forces)``, optionally as checkpointed chunks of `chunk` steps."""
+    if chunk is None or chunk == 1:  # (chunk 1: the body itself is checkpointed per step)
+        return jax.lax.scan(body, state, forces)
+    N = forces.shape[0]
+    # prevent_cse=False: the scan already keeps the recomputation from being merged away
+    run = jax.checkpoint(lambda st, fs: jax.lax.scan(body, st, fs), prevent_cse=False)
+    k = N // chunk
+    pieces = []
+    if k:
+        state, outs = jax.lax.scan(run, state, forces[: k * chunk].reshape((k, chunk) + forces.shape[1:]))
+        pieces.append(jax.tree_util.tree_map(lambda a: a.reshape((k * chunk,) + a.shape[2:]), outs))
+    if N > k * chunk:
+        state, outs = run(state, forces[k * chunk:])
+        pieces.append(outs)
+    if len(pieces) == 1:
+        return state, pieces[0]
+    return state, jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b], axis=0), *pieces)
+
+
+@functools.partial(jax.jit, static_argnums=(3, 4, 5, 6))
+def _simulate(params, rss, init, grid, N, dtype, chunk=None, smoothing=None):
+    remat = chunk is not None  # a checkpointed rollout stores only each step's inputs
     forces = per_step_forces(rss, N, grid.h, dtype)
     state = init_state(params, grid.steps_per_unit, init[0], init[1],
                        ncp_sweeps=grid.ncp_sweeps, ncp_polish=grid.ncp_polish, dtype=dtype)
-    model = _model(params, grid, dtype)
+    model = _model(params, grid, dtype, smoothing)
 
     def body(st, f):
-        return _step(params, model, st, f)
+        return _step(params, model, st, f, remat)
 
-    final, outs = jax.lax.scan(body, state, forces)
+    final, outs = _scan_steps(body, state, forces, chunk)
     last = _step(params, model, final, forces[-1])[1]
     outs = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]], axis=0), outs, last)
     f_all = jnp.concatenate([forces, forces[-1:]], axis=0)

@@ -28,7 +28,7 @@ import numpy as np
 from . import _integrator as rk
 from ._bha import bha_statics, contact_compliance
 from ._bit import bit_rate, hole_direction
-from ._contact import contact_residual, isotropic_compliance, solve_contact
+from ._contact import CONTACT_NAME, check_smoothing, contact_residual, isotropic_compliance, solve_contact
 from ._delay import constant_history, read_rows, write_row
 from ._params import Params, _values
 
@@ -181,6 +181,7 @@ class _Model(NamedTuple):
     C_static: jax.Array  # (m, m, 2, 2)
     C_stage: jax.Array  # (m, m, 2, 2)
     clearance: jax.Array  # (m,)
+    smoothing: Any = None  # None (exact contact) or the soft-wall force scale μ
 
 
 def _evaluate(params: Params, x, fc, sigma, chords0, lead_trail, rss):
@@ -201,7 +202,7 @@ def _evaluate(params: Params, x, fc, sigma, chords0, lead_trail, rss):
     return jnp.concatenate([dtheta, Theta0]), resp, Theta0, chords
 
 
-def _model(params: Params, grid: Grid, dtype) -> _Model:
+def _model(params: Params, grid: Grid, dtype, smoothing=None) -> _Model:
     n = params.n_stabilizers
     m = n - 1
     z4 = jnp.zeros((4,), dtype)
@@ -227,7 +228,9 @@ def _model(params: Params, grid: Grid, dtype) -> _Model:
     C_static = isotropic_compliance(jnp.asarray(contact_compliance(params.segments), dtype=dtype))
     C_stage = C_static + hg * jnp.einsum("ial,ljb->ijab", QMinv, B)
     clearance = params.clearances().astype(dtype)
-    return _Model(A, B, a_sigma, Q, q_sigma, Minv, QMinv, C_static, C_stage, clearance)
+    if smoothing is not None:
+        smoothing = jnp.asarray(smoothing, dtype=dtype)
+    return _Model(A, B, a_sigma, Q, q_sigma, Minv, QMinv, C_static, C_stage, clearance, smoothing)
 
 
 def _kahan_add(total, comp, inc):
@@ -237,18 +240,40 @@ def _kahan_add(total, comp, inc):
     return t, (t - total) - y
 
 
-def _step(params: Params, model: _Model, state: State, rss):
-    grid = state.grid
+def _step(params: Params, model: _Model, state: State, rss, remat: bool = False):
+    """One step. With `remat`, reverse mode stores only the step's few inputs (the
+    buffer rows it reads, not the buffer) and recomputes the rest of the step when
+    transposing: far fewer saved residuals, the same results."""
+    rows = read_rows(state.history, state.index, state.grid.delays)  # (n, 3, 2)
+    core = _step_core
+    if remat:
+        # keep the contact solutions (a few numbers) rather than re-running the solver
+        policy = jax.checkpoint_policies.save_only_these_names(CONTACT_NAME)
+        core = jax.checkpoint(_step_core, prevent_cse=False, static_argnums=(0,), policy=policy)
+    bit, chords, F, comp, partial, out = core(state.grid, params, model, state.bit_direction, state.chords,
+                                              state.contact_force, state.compensation, rows, rss)
+    new = dataclasses.replace(
+        state,
+        index=state.index + 1,
+        bit_direction=bit,
+        chords=chords,
+        history=write_row(state.history, state.index, partial),
+        contact_force=F,
+        compensation=comp,
+    )
+    return new, out
+
+
+def _step_core(grid: Grid, params: Params, model: _Model, bit_direction, chords0, contact_force,
+               compensation, rows, rss):
     h = grid.h
     hg = h * rk.GAMMA
-    dtype = state.bit_direction.dtype
+    dtype = bit_direction.dtype
     rss = jnp.asarray(rss, dtype=dtype)
     sweeps, polish = grid.ncp_sweeps, grid.ncp_polish
     R = model.clearance
-    rows = read_rows(state.history, state.index, grid.delays)  # (n, 3, 2)
-    chords0 = state.chords
     zero_c = jnp.zeros_like(chords0)
-    zf = jnp.zeros_like(state.contact_force)
+    zf = jnp.zeros_like(contact_force)
 
     def offsets(trail, sigma):
         zx = jnp.zeros((4,), dtype)
@@ -262,16 +287,17 @@ def _step(params: Params, model: _Model, state: State, rss):
         return jnp.einsum("kjb,jb->k", model.B, fc)
 
     # -- stage 1 (explicit): the state at ξ_n -------------------------------------------
-    x1 = jnp.concatenate([state.bit_direction, jnp.zeros((2,), dtype)])
+    x1 = jnp.concatenate([bit_direction, jnp.zeros((2,), dtype)])
     sigma1 = jnp.sin(chords0[0, 0])
     e1, q01 = offsets(zero_c, sigma1)
     q1 = jnp.einsum("iak,k->ia", model.Q, x1) + q01
-    F1 = solve_contact(q1, model.C_static, R, state.contact_force, sweeps=sweeps, polish=polish)
-    res = jnp.max(contact_residual(q1, model.C_static, R, F1), initial=0.0)
+    mu = model.smoothing
+    F1 = solve_contact(q1, model.C_static, R, contact_force, sweeps=sweeps, polish=polish, smoothing=mu)
+    res = jnp.max(contact_residual(q1, model.C_static, R, F1, mu), initial=0.0)
     k1 = e1 + mv(model.A, x1) + force_rates(F1)
     # full statics at the grid point, for the outputs only (dropped by XLA when unused)
     _, resp1, Theta0, _ = _evaluate(params, x1, F1, sigma1, chords0, zero_c, rss)
-    out = StepOutput(Theta0, state.bit_direction, chords0, F1, resp1.deflection, resp1.bit_force,
+    out = StepOutput(Theta0, bit_direction, chords0, F1, resp1.deflection, resp1.bit_force,
                      resp1.bit_moment, resp1.ideal_force, res)
 
     # Stages are solved for the increments d = x − x1 (small numbers, so float32 keeps
@@ -290,10 +316,10 @@ def _step(params: Params, model: _Model, state: State, rss):
             e, q0 = offsets(trail, sigma)
             rhs = w + hg * (Ax1 + e)
             qh = q1 - q01 + q0 + jnp.einsum("iak,k->ia", model.QMinv, rhs)
-            F = solve_contact(qh, model.C_stage, R, F, sweeps=sweeps, polish=polish)
+            F = solve_contact(qh, model.C_stage, R, F, sweeps=sweeps, polish=polish, smoothing=mu)
             d = mv(model.Minv, rhs + hg * force_rates(F))
             sigma = jnp.sin(chords0[0, 0] + d[2] - trail[0, 0])
-        res = jnp.maximum(res, jnp.max(contact_residual(qh, model.C_stage, R, F), initial=0.0))
+        res = jnp.maximum(res, jnp.max(contact_residual(qh, model.C_stage, R, F, mu), initial=0.0))
         ks.append(e + Ax1 + mv(model.A, d) + force_rates(F))
         ds.append(d)
 
@@ -304,33 +330,25 @@ def _step(params: Params, model: _Model, state: State, rss):
     whole = rows[:, 2, :]
     lead = jnp.concatenate([y_end[None, :], whole[:-1]], axis=0)
     increments = jnp.concatenate([d_end[None, :2], (lead - whole) / seg[:, None]], axis=0)
-    sums, comp = _kahan_add(jnp.concatenate([state.bit_direction[None, :], chords0], axis=0),
-                            state.compensation, increments)
-    history = write_row(state.history, state.index, partial)
-    new = dataclasses.replace(
-        state,
-        index=state.index + 1,
-        bit_direction=sums[0],
-        chords=sums[1:],
-        history=history,
-        contact_force=F,
-        compensation=comp,
-    )
-    return new, out
+    sums, comp = _kahan_add(jnp.concatenate([bit_direction[None, :], chords0], axis=0),
+                            compensation, increments)
+    return sums[0], sums[1:], F, comp, partial, out
 
 
-def step(state: State, rss_force, params: Params):
+def step(state: State, rss_force, params: Params, *, contact_smoothing=None):
     """Advance one grid step ``h`` with the RSS force `rss_force` (2,) held over it.
 
     Pure and jittable. Returns ``(new_state, output)`` with `StepOutput` describing
-    the grid point the step started from.
+    the grid point the step started from. `contact_smoothing`: ``None`` (exact
+    contact) or the soft-wall force scale μ > 0 (see `simulate`).
     """
-    model = _model(params, state.grid, state.bit_direction.dtype)
+    model = _model(params, state.grid, state.bit_direction.dtype, check_smoothing(contact_smoothing))
     return _step(params, model, state, rss_force)
 
 
-def observe(state: State, rss_force, params: Params, model: _Model | None = None) -> StepOutput:
+def observe(state: State, rss_force, params: Params, model: _Model | None = None, *,
+            contact_smoothing=None) -> StepOutput:
     """Outputs at the state's grid point under `rss_force` (no step taken)."""
     if model is None:
-        model = _model(params, state.grid, state.bit_direction.dtype)
+        model = _model(params, state.grid, state.bit_direction.dtype, check_smoothing(contact_smoothing))
     return _step(params, model, state, rss_force)[1]

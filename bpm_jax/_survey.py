@@ -102,6 +102,22 @@ def direction_to_tangent(direction, azimuth0=0.0):
     return v / jnp.sqrt(jnp.sum(v * v, axis=-1, keepdims=True))
 
 
+def tangent_to_direction(tangent, azimuth0=0.0):
+    """Inverse of `direction_to_tangent`: the model direction (Θ2, Θ3) of a tangent.
+
+    With the tangent rotated into the frame of plane 2 (azimuth `azimuth0`):
+    ``a ∝ sinΘ2``, ``b ∝ Θ3``, ``c ∝ cosΘ2`` with a common factor ``1/√(1 + Θ3²)``,
+    so ``Θ2 = atan2(a, c)`` and ``Θ3 = b / √(a² + c²)``. Returns ``(..., 2)``.
+    """
+    t = _float(tangent)
+    t = t / _safe_norm(t)[..., None]
+    c0, s0 = jnp.cos(azimuth0), jnp.sin(azimuth0)
+    a = t[..., 0] * c0 + t[..., 1] * s0
+    b = -t[..., 0] * s0 + t[..., 1] * c0
+    c = t[..., 2]
+    return jnp.stack([jnp.arctan2(a, c), b / jnp.sqrt(a * a + c * c)], axis=-1)
+
+
 def angles_to_tangent(inclination, azimuth):
     """Unit tangent ``(..., 3)`` in (north, east, down) from inclination and azimuth (radians)."""
     i, a = _float(inclination), _float(azimuth)

@@ -298,3 +298,23 @@ def test_malformed_files_name_the_line(tmp_path, text, match):
     p.write_text(text)
     with pytest.raises(ValueError, match=match):
         read_survey_csv(p)
+
+
+def test_direction_record_from_a_field_survey_inverts_the_tangent_mapping(tmp_path):
+    import bpm_jax as bpm
+
+    rng = np.random.default_rng(3)
+    d = np.stack([rng.uniform(0.0, 1.4, 20), rng.uniform(-0.3, 0.3, 20)], axis=-1)
+    back = np.asarray(bpm.tangent_to_direction(bpm.direction_to_tangent(d, 0.7), 0.7))
+    np.testing.assert_allclose(back, d, atol=1e-12)
+    # a simulated hole → survey CSV → model-unit record recovers the simulated directions
+    p = bpm.Params(segments=(1.0, 1.0), eta_pi=0.4, weight=2.45e-3, clearance=1e-3)
+    tr = bpm.simulate(p, bpm.rss_step(1.0, (5e-3, 3e-3)), 40.0, 10, initial_inclination=0.3)
+    sc = bpm.Scales(3.66, 1.61e6)
+    path = tmp_path / "s.csv"
+    bpm.write_survey_csv(path, bpm.survey(tr, sc, interval=14.64, azimuth0_deg=30.0))
+    rec = bpm.DirectionRecord.from_survey(bpm.read_survey_csv(path), sc, azimuth0_deg=30.0)
+    k = np.round(np.asarray(rec.xi) * 10).astype(int)
+    np.testing.assert_allclose(np.asarray(rec.xi), k / 10, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(rec.inclination)[1:], np.asarray(tr.hole_inclination)[k][1:], atol=1e-8)
+    np.testing.assert_allclose(np.asarray(rec.azimuth_arc)[1:], np.asarray(tr.hole_azimuth_arc)[k][1:], atol=1e-8)
