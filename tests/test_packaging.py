@@ -27,11 +27,11 @@ def test_demo_writes_figures_and_csv(tmp_path):
         next(fh)
         rows = list(csv.DictReader(fh))
     assert len(rows) == 3 * 81
+    assert {"eta_pi", "xi", "hole_inclination", "contact_force_2"} <= set(rows[0])
     with open(tmp_path / "stability_map.csv") as fh:
         comment = next(fh)
         rows = list(csv.DictReader(fh))
     assert len(rows) == 6 and "ideal eta_pi*" in comment and {"growth_rate", "status"} <= set(rows[0])
-    assert {"eta_pi", "xi", "hole_inclination", "contact_force_2"} <= set(rows[0])
 
 
 def test_cli_help_and_demo(tmp_path, capsys):
