@@ -34,6 +34,17 @@ def _as_leaf(x: Any) -> Any:
     return x
 
 
+def _float(x: Any):
+    """A JAX float array (the default float dtype for Python and NumPy inputs and
+    for integer arrays; other float arrays and tracers keep theirs)."""
+    if isinstance(x, (int, float, list, tuple, np.ndarray, np.generic)):
+        return jnp.asarray(x, dtype=jnp.result_type(float))
+    x = jnp.asarray(x)
+    if not jnp.issubdtype(x.dtype, jnp.floating):
+        x = x.astype(jnp.result_type(float))
+    return x
+
+
 def _values(x: Any) -> np.ndarray | None:
     if not _is_concrete(x):
         return None

@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._params import _values
+from ._params import _float, _values
 
 __all__ = [
     "direction_to_tangent",
@@ -53,15 +53,6 @@ __all__ = [
 COURSE_LENGTH = 30.0
 
 _RF_SERIES_BELOW = 0.05  # half-dogleg below which the ratio factor uses its series
-
-
-def _float(x):
-    if isinstance(x, (int, float, list, tuple, np.ndarray, np.generic)):
-        return jnp.asarray(x, dtype=jnp.result_type(float))
-    x = jnp.asarray(x)
-    if not jnp.issubdtype(x.dtype, jnp.floating):
-        x = x.astype(jnp.result_type(float))
-    return x
 
 
 def _safe_norm(v, axis=-1):

@@ -28,21 +28,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._params import Params, _values
+from ._params import Params, _float, _values
 from ._survey import COURSE_LENGTH, _angle_between, direction_to_tangent, tangent_to_angles, well_path
 
 __all__ = ["Scales", "ScaledSetup", "from_physical", "FieldTrajectory", "to_field"]
 
 _DEG = 180.0 / math.pi
-
-
-def _float(x):
-    if isinstance(x, (int, float, list, tuple, np.ndarray, np.generic)):
-        return jnp.asarray(x, dtype=jnp.result_type(float))
-    x = jnp.asarray(x)
-    if not jnp.issubdtype(x.dtype, jnp.floating):
-        x = x.astype(jnp.result_type(float))
-    return x
 
 
 class Scales(NamedTuple):
