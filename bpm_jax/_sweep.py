@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import itertools
 import math
 import sys
 import time
@@ -87,10 +86,6 @@ class SweepResult:
 
 
 # -- cases ------------------------------------------------------------------------------
-
-
-def _natural_ndim(name: str, m: int) -> int:
-    return 1 if name == "clearance" else 0
 
 
 def _leaf_values(params: Params, name: str):
