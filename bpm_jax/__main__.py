@@ -15,10 +15,11 @@ The scenario format is documented in `bpm_jax._scenario`.
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 import sys
 from pathlib import Path
+
+from ._demo import _write_csv
 
 
 def _parser():
@@ -39,15 +40,6 @@ def _parser():
                            help="on a CPU, split it into this many JAX devices so the sweep's shards run on "
                                 "every core (default: the core count; ignored if XLA_FLAGS already sets it)")
     return parser
-
-
-def _write(path: Path, rows: list[dict], comment: str):
-    with open(path, "w", newline="") as fh:
-        fh.write(f"# {comment}\n")
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    return path
 
 
 def _run(sc, out: Path) -> list[Path]:
@@ -80,7 +72,7 @@ def _run(sc, out: Path) -> list[Path]:
             cols[f"contact_force_{i + 1}_kn"] = np.linalg.norm(np.asarray(f.contact_force)[:, i], axis=-1)
     cols = {k: np.asarray(v) for k, v in cols.items()}
     rows = [{k: f"{v[j]:.10e}" for k, v in cols.items()} for j in range(len(cols["xi"]))]
-    written.append(_write(out / "trajectory.csv", rows, f"bpm_jax run: {sc.title}; scaled units unless named"))
+    written.append(_write_csv(out / "trajectory.csv", rows, f"bpm_jax run: {sc.title}; scaled units unless named"))
     fig = plot.step_response(tr, planes=(0, 1))
     fig.suptitle(sc.title)
     fig.tight_layout()
@@ -135,7 +127,7 @@ def _sweep(sc, out: Path, quiet: bool) -> list[Path]:
             row[f"contact_fraction_{i + 1}"] = f"{res.contact_fraction[ix][i]:.4f}"
             row[f"max_contact_force_{i + 1}"] = f"{res.max_contact_force[ix][i]:.6e}"
         rows.append(row)
-    written = [_write(out / "sweep.csv", rows, f"bpm_jax sweep: {sc.title}; scaled units")]
+    written = [_write_csv(out / "sweep.csv", rows, f"bpm_jax sweep: {sc.title}; scaled units")]
     if sorted(names) == ["clearance", "eta_pi"]:
         fig = plot.stability_map(res)
         fig.axes[0].set_title(sc.title, fontsize=9)

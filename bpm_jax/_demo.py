@@ -31,12 +31,14 @@ def benchmark_params(eta_pi, clearance=CLEARANCE, weight=2.45e-3, walk=0.0, flip
                   walk=walk, flip=flip, weight=weight, clearance=clearance)
 
 
-def _write_csv(path: Path, rows: list[dict], header_comment: str):
+def _write_csv(path: Path, rows: list[dict], header_comment: str) -> Path:
+    """CSV with a ``# comment`` first line, then a header row from the row keys."""
     with open(path, "w", newline="") as fh:
         fh.write(f"# {header_comment}\n")
         w = csv.DictWriter(fh, fieldnames=list(rows[0].keys()))
         w.writeheader()
         w.writerows(rows)
+    return path
 
 
 def _save(fig, rows, out: Path, stem: str, comment: str) -> list[Path]:

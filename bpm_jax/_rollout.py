@@ -84,6 +84,19 @@ def _n_steps(length, steps_per_unit) -> int:
     return N
 
 
+def _check_inputs(rss, initial_inclination, initial_bit_inclination, dtype):
+    """Concrete-value checks of the forces and initial directions (before tracing);
+    returns the ``init`` pair."""
+    if not isinstance(rss, RssSchedule):
+        v = _values(rss)
+        if v is not None and not np.all(np.isfinite(v)):
+            raise ValueError("rss forces contain a non-finite value")
+    for v in (initial_inclination, initial_bit_inclination):
+        if v is not None:
+            _as_direction(v, dtype)  # validates concrete values (finite, scalar or (2,))
+    return (initial_inclination, initial_bit_inclination)
+
+
 def simulate(
     params: Params,
     rss,
@@ -143,14 +156,7 @@ def simulate(
     grid = make_grid(params.segments, steps_per_unit, ncp_sweeps, ncp_polish)
     N = _n_steps(length, grid.steps_per_unit)
     dtype = jnp.result_type(params.eta_pi, params.rss_position, float)
-    if not isinstance(rss, RssSchedule):
-        v = _values(rss)
-        if v is not None and not np.all(np.isfinite(v)):
-            raise ValueError("rss forces contain a non-finite value")
-    for v in (initial_inclination, initial_bit_inclination):
-        if v is not None:
-            _as_direction(v, dtype)  # validates concrete values (finite, scalar or (2,))
-    init = (initial_inclination, initial_bit_inclination)
+    init = _check_inputs(rss, initial_inclination, initial_bit_inclination, dtype)
     chunk = _chunk_size(checkpoint, N)
     return _simulate(params, rss, init, grid, N, dtype, chunk, check_smoothing(contact_smoothing))
 

@@ -19,10 +19,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._actuation import RssSchedule, per_step_forces
-from ._params import Params, _values
-from ._rollout import _n_steps
-from ._step import _as_direction, _model, _step, init_state, make_grid
+from ._actuation import per_step_forces
+from ._params import Params
+from ._rollout import _check_inputs, _n_steps
+from ._step import _model, _step, init_state, make_grid
 
 __all__ = ["sweep", "SweepResult", "STATUS"]
 
@@ -372,15 +372,8 @@ def sweep(
             raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
     if isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
         raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
-    if not isinstance(rss, RssSchedule):
-        v = _values(rss)
-        if v is not None and not np.all(np.isfinite(v)):
-            raise ValueError("rss forces contain a non-finite value")
     dtype = jnp.result_type(float)
-    for v in (initial_inclination, initial_bit_inclination):
-        if v is not None:
-            _as_direction(v, dtype)
-    init = (initial_inclination, initial_bit_inclination)
+    init = _check_inputs(rss, initial_inclination, initial_bit_inclination, dtype)
     forces = per_step_forces(rss, N, g.h, dtype)
 
     devices = list(jax.devices() if devices is None else devices)
