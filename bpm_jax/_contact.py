@@ -22,10 +22,12 @@ block update is then the closed-form single-stabilizer solution, so for one
 non-ideal stabilizer one sweep is exact; for several it is exact block coordinate
 descent on the convex objective above, which converges (linearly) for the symmetric
 static compliance (the stage compliance is ~1% non-symmetric; its symmetric part
-stays positive definite). A fixed number of sweeps is followed by rounds of an
-active-set Newton step (releasing wall forces whose multiplier would turn negative;
-each step kept only if it lowers the residual) and a sweep. Iteration counts
-are static; the KKT residual is returned so non-convergence is visible.
+stays positive definite). A fixed number of sweeps is followed, while the KKT
+residual exceeds a few rounding errors of the offsets (16 ε max|q_i|), by at most
+``polish`` rounds of an active-set Newton step (releasing wall forces whose
+multiplier would turn negative; each step kept only if it lowers the residual) and
+a sweep. Iteration limits are static; the KKT residual is returned so
+non-convergence is visible.
 
 **Derivatives.** `solve_contact` is a `jax.custom_jvp`: the tangent is the implicit
 function theorem applied to the KKT conditions on the active set (a dense solve of
@@ -291,11 +293,33 @@ def _iterate(q, Cb, R, F, sweeps, polish):
     if m == 1:
         # one exact block step solves the single-stabilizer problem
         return _gs_sweep(q, Cb, R, jnp.zeros_like(F))
-    # fixed trip counts; loops (not unrolled) keep compile times small. No derivative
-    # flows through them (custom_jvp), so reverse mode is unaffected.
+    # loops (not unrolled) keep compile times small. No derivative flows through them
+    # (custom_jvp), so reverse mode is unaffected.
     F = jax.lax.fori_loop(0, sweeps, lambda _, F: _gs_sweep(q, Cb, R, F), F)
-    F = jax.lax.fori_loop(0, polish, lambda _, F: _gs_sweep(q, Cb, R, _newton(q, Cb, R, F)), F)
-    return F
+    if polish == 0:
+        return F
+    # Newton rounds only while the sweeps have not converged (most solves, warm
+    # started, need none; under vmap the loop runs while any case needs one)
+    tol = _tolerance(q)
+
+    def cond(carry):
+        k, _, res = carry
+        return (k < polish) & (res > tol)
+
+    def body(carry):
+        k, F, _ = carry
+        F = _gs_sweep(q, Cb, R, _newton(q, Cb, R, F))
+        return k + 1, F, jnp.max(contact_residual(q, Cb, R, F))
+
+    res = jnp.max(contact_residual(q, Cb, R, F))
+    return jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), F, res))[1]
+
+
+def _tolerance(q):
+    """Residual at which the iterations stop: a few rounding errors of the offsets."""
+    q = jax.lax.stop_gradient(q)
+    scale = jnp.max(_safe_norm(q))
+    return 16.0 * jnp.finfo(q.dtype).eps * jnp.maximum(scale, jnp.finfo(q.dtype).tiny)
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(4, 5))
@@ -361,8 +385,21 @@ def _iterate_smooth(q, Cb, R, mu, F, sweeps, polish):
     if m == 1:
         return _smooth_gs_sweep(q, Cb, R, mu, jnp.zeros_like(F))
     F = jax.lax.fori_loop(0, sweeps, lambda _, F: _smooth_gs_sweep(q, Cb, R, mu, F), F)
-    return jax.lax.fori_loop(
-        0, polish, lambda _, F: _smooth_gs_sweep(q, Cb, R, mu, _smooth_newton(q, Cb, R, mu, F)), F)
+    if polish == 0:
+        return F
+    tol = _tolerance(q)
+    res_of = lambda F: jnp.max(_safe_norm(_smooth_g(q, Cb, R, mu, F)))
+
+    def cond(carry):
+        k, _, res = carry
+        return (k < polish) & (res > tol)
+
+    def body(carry):
+        k, F, _ = carry
+        F = _smooth_gs_sweep(q, Cb, R, mu, _smooth_newton(q, Cb, R, mu, F))
+        return k + 1, F, res_of(F)
+
+    return jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), F, res_of(F)))[1]
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(5, 6))

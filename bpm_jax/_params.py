@@ -16,6 +16,9 @@ import numpy as np
 
 __all__ = ["Params"]
 
+#: The array leaves of `Params`, in pytree order.
+_LEAF_NAMES = ("rss_position", "eta_pi", "epsilon", "walk", "flip", "weight", "clearance", "tilt_limit")
+
 
 def _is_concrete(x: Any) -> bool:
     """True for values whose numbers can be inspected before tracing."""
@@ -100,6 +103,13 @@ class Params:
     - `clearance`: scaled radial clearance R̃* ≥ 0 of the non-ideal stabilizers
       1..n-1: a scalar (same for all) or one value per stabilizer; ``()`` when
       ``n = 1``. ``0`` makes a stabilizer ideal.
+    - `tilt_limit`: bit-tilt saturation ψ* in radians, ``0 ≤ ψ* ≤ ∞``, or ``None``
+      (default: no saturation, model D bit for bit). With a value the bit tilt
+      ψ = θ0 − Θ0 is confined to the disc |ψ| ≤ ψ*, the bit gauge carrying
+      whatever lateral force would tilt it further (see `bpm_jax._step`; ψ* ≈
+      gauge clearance / gauge length). ``None`` versus a value is static (the
+      step solves one more contact row); ``inf`` is a value that never saturates,
+      for sweeps that mix saturated and unsaturated cases.
 
     Every argument except `segments` is an array leaf, so `Params` can be built
     inside `jax.jit`, `jax.vmap` and `jax.grad`, and is itself a pytree (``grad``
@@ -118,6 +128,7 @@ class Params:
     flip: Any = 0.0
     weight: Any = 0.0
     clearance: Any = ()
+    tilt_limit: Any = None
 
     def __post_init__(self):
         segs = self.segments
@@ -140,7 +151,7 @@ class Params:
                 "segment lengths by the bit-to-first-stabilizer distance"
             )
         object.__setattr__(self, "segments", tuple(float(s) for s in segs))
-        for name in ("rss_position", "eta_pi", "epsilon", "walk", "flip", "weight", "clearance"):
+        for name in _LEAF_NAMES:
             object.__setattr__(self, name, _as_leaf(getattr(self, name)))
         self._check()
 
@@ -195,6 +206,12 @@ class Params:
                 if np.any(c < 0):
                     raise ValueError(f"clearance R̃* must be ≥ 0, got {c.tolist()}")
 
+        t = _values(self.tilt_limit)
+        if t is not None and not np.all(t >= 0):  # NaN fails too
+            raise ValueError(
+                f"tilt_limit ψ* = {t.tolist()!r} rad must be ≥ 0 (None, the default, or inf: no saturation)"
+            )
+
     # -- derived, static geometry ------------------------------------------------------
     @property
     def n_stabilizers(self) -> int:
@@ -224,6 +241,11 @@ class Params:
             return jnp.zeros((0,), dtype=jnp.result_type(float))
         return jnp.broadcast_to(c, (m,))
 
+    @property
+    def has_tilt_limit(self) -> bool:
+        """Whether the bit-tilt saturation is modelled (`tilt_limit` is not ``None``)."""
+        return self.tilt_limit is not None
+
     def replace(self, **changes) -> "Params":
         """Copy with some fields changed (validated like the constructor)."""
         return dataclasses.replace(self, **changes)
@@ -237,8 +259,4 @@ class Params:
         return obj
 
 
-register_validated_pytree(
-    Params,
-    ("rss_position", "eta_pi", "epsilon", "walk", "flip", "weight", "clearance"),
-    ("segments",),
-)
+register_validated_pytree(Params, _LEAF_NAMES, ("segments",))

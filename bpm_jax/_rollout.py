@@ -40,7 +40,11 @@ class Trajectory:
     - `chord_inclination`: ``(T, n, 2)`` chord mean directions ⟨Θ⟩_(k).
     - `bit_force`, `bit_moment`, `ideal_force`: ``(T, 2)`` BHA statics outputs.
     - `rss_force`: ``(T, 2)`` applied RSS force.
-    - `ncp_residual`: ``(T,)`` largest contact KKT residual of the step (scaled length).
+    - `ncp_residual`: ``(T,)`` largest contact KKT residual of the step (scaled
+      length for the stabilizers, radians for the bit gauge).
+    - `gauge_force`: ``(T, 2)`` the part of `bit_force` carried by the bit gauge
+      (nonzero only while the tilt is saturated, |ψ| = ψ*); the cutters carry
+      ``bit_force − gauge_force``. Zero without a tilt limit.
     """
 
     xi: Any
@@ -57,6 +61,7 @@ class Trajectory:
     ideal_force: Any
     rss_force: Any
     ncp_residual: Any
+    gauge_force: Any = None
 
     @property
     def hole_direction(self):
@@ -153,7 +158,7 @@ def simulate(
     """
     if not isinstance(params, Params):
         raise ValueError(f"params must be a bpm_jax.Params, got {type(params).__name__}")
-    grid = make_grid(params.segments, steps_per_unit, ncp_sweeps, ncp_polish)
+    grid = make_grid(params.segments, steps_per_unit, ncp_sweeps, ncp_polish, params.has_tilt_limit)
     N = _n_steps(length, grid.steps_per_unit)
     dtype = jnp.result_type(params.eta_pi, params.rss_position, float)
     init = _check_inputs(rss, initial_inclination, initial_bit_inclination, dtype)
@@ -199,7 +204,7 @@ def _simulate(params, rss, init, grid, N, dtype, chunk=None, smoothing=None):
     remat = chunk is not None  # a checkpointed rollout stores only each step's inputs
     forces = per_step_forces(rss, N, grid.h, dtype)
     state = init_state(params, grid.steps_per_unit, init[0], init[1],
-                       ncp_sweeps=grid.ncp_sweeps, ncp_polish=grid.ncp_polish, dtype=dtype)
+                       ncp_sweeps=grid.ncp_sweeps, ncp_polish=grid.ncp_polish, dtype=dtype, gauge=grid.gauge)
     model = _model(params, grid, dtype, smoothing)
 
     def body(st, f):
@@ -231,4 +236,5 @@ def _trajectory(outs: StepOutput, forces, h, N, dtype) -> Trajectory:
         ideal_force=outs.ideal_force,
         rss_force=forces,
         ncp_residual=outs.ncp_residual,
+        gauge_force=outs.gauge_force,
     )

@@ -14,6 +14,34 @@ implicitly and exactly: eliminating ``x`` leaves a contact problem with the
 compliance ``C + hγ Q (I − hγA)⁻¹ B`` (the bit then acts as a spring at the
 bit), solved by the same NCP solver. Gravity enters through ``σ``, predicted and
 corrected once per stage (its coupling is weak, ∝ h w̃/ηΠ).
+
+**Bit-tilt saturation** (``Params.tilt_limit = ψ*``, beyond the seed's model D).
+Model D lets the tilt ψ = θ0 − Θ0 = R(ϖ) F0/ηΠ grow with the bit force without
+bound. A real bit has a gauge, a short cylindrical section of length L_g just
+behind the cutting face whose radius is slightly smaller (by the gauge clearance
+c_g) than the hole the cutters open. With the face centred in the hole, tilting the
+bit by ψ moves the back of the gauge by about L_g|ψ| toward −ψ, so the gauge
+touches the wall once |ψ| reaches ψ* ≈ c_g/L_g (small angles; e.g. 1.5 mm over
+10 cm gives 0.015 rad). Beyond that the wall pushes on the gauge instead of letting
+the cutters steer further. As a law:
+
+``ψ = R(ϖ) (F0 − G)/ηΠ``,  ``|ψ| ≤ ψ*``,  ``G = Λ ψ/|ψ|``,  ``Λ ≥ 0``,
+``Λ (ψ* − |ψ|) = 0``,
+
+with F0 the total lateral force of the rock on the bit (fixed by the BHA statics,
+which the gauge does not change: its lever arm L_g ≪ ℓ1 is neglected, as the model
+treats the bit as a point) and G the part the gauge carries; the cutters carry
+F0 − G. This has exactly the form of a stabilizer contact, with the tilt as the
+"offset", ψ* as the "clearance", the solver variable ``F_g = −G`` and the
+compliance ``R(ϖ)/ηΠ`` (a block ``a + bJ`` with ``a = cos ϖ/ηΠ > 0``). It is
+therefore an extra row of the same contact problem: ψ depends on the wall forces
+(through F0) while δ does not depend on ``F_g`` (block lower-triangular static
+compliance; in the implicit stages a weak coupling back through the drilled hole
+appears), and the same solver, residual and `custom_jvp` tangent handle both. Bounding
+the tilt is what lets the self-excited oscillations below ηΠ* settle on limit
+cycles (rippling or spiraling) instead of growing without bound, as in the earlier
+planar and 3D ideal-stabilizer models that the seed (its §4.2) recommends carrying
+over; with ``tilt_limit=None`` the row is absent and the step is model D's.
 """
 
 from __future__ import annotations
@@ -43,6 +71,13 @@ class Grid:
     steps_per_unit: int
     ncp_sweeps: int = 2
     ncp_polish: int = 10
+    gauge: bool = False  # model the bit-tilt saturation (an extra contact row)
+
+    @property
+    def n_contacts(self) -> int:
+        """Rows of the contact problem: the ``n − 1`` non-ideal stabilizers, then the
+        bit gauge when `gauge` is set."""
+        return len(self.segments) - 1 + int(self.gauge)
 
     @property
     def h(self) -> float:
@@ -58,7 +93,7 @@ class Grid:
         return self.delays[-1]
 
 
-def make_grid(segments, steps_per_unit, ncp_sweeps=2, ncp_polish=10) -> Grid:
+def make_grid(segments, steps_per_unit, ncp_sweeps=2, ncp_polish=10, gauge=False) -> Grid:
     """Validated `Grid`: every stabilizer position must be a whole number of steps."""
     if isinstance(steps_per_unit, bool) or not isinstance(steps_per_unit, (int, np.integer)):
         if isinstance(steps_per_unit, float) and steps_per_unit.is_integer():
@@ -87,7 +122,7 @@ def make_grid(segments, steps_per_unit, ncp_sweeps=2, ncp_polish=10) -> Grid:
     for name, v in (("ncp_sweeps", ncp_sweeps), ("ncp_polish", ncp_polish)):
         if not isinstance(v, (int, np.integer)) or v < 0:
             raise ValueError(f"{name} must be a non-negative integer, got {v!r}")
-    return Grid(tuple(float(s) for s in segments), steps_per_unit, int(ncp_sweeps), int(ncp_polish))
+    return Grid(tuple(float(s) for s in segments), steps_per_unit, int(ncp_sweeps), int(ncp_polish), bool(gauge))
 
 
 @jax.tree_util.register_dataclass
@@ -99,7 +134,8 @@ class State:
     - `bit_direction`: ``(2,)`` θ0 (plane 2 inclination, plane 3 azimuthal arc).
     - `chords`: ``(n, 2)`` chord mean directions ⟨Θ⟩_(k).
     - `history`: ring buffer of the drilled hole, see `bpm_jax._delay`.
-    - `contact_force`: ``(n-1, 2)`` last contact forces (warm start of the NCP).
+    - `contact_force`: ``(n-1, 2)`` last contact forces (warm start of the NCP);
+      one more row, the bit gauge's, when ``grid.gauge``.
     - `compensation`: ``(n + 1, 2)`` Kahan compensation of the running sums
       (``bit_direction`` then ``chords``): each step adds a small increment to an
       angle of order 1, so plain float32 sums would lose about 1% of the curvature
@@ -128,6 +164,7 @@ class StepOutput(NamedTuple):
     bit_moment: jax.Array  # (2,)
     ideal_force: jax.Array  # (2,)
     ncp_residual: jax.Array  # () max over every contact solve of the step
+    gauge_force: jax.Array  # (2,) part of bit_force carried by the bit gauge (zero without saturation)
 
 
 def _as_direction(v, dtype):
@@ -143,15 +180,18 @@ def _as_direction(v, dtype):
 
 
 def init_state(params: Params, steps_per_unit: int, initial_inclination=0.0, initial_bit_inclination=None,
-               *, ncp_sweeps: int = 2, ncp_polish: int = 10, dtype=None) -> State:
+               *, ncp_sweeps: int = 2, ncp_polish: int = 10, dtype=None, gauge: bool | None = None) -> State:
     """State of a straight hole of direction `initial_inclination` drilled up to ``ξ = 0``.
 
     `initial_inclination` is the hole direction for ξ ≤ 0 (scalar plane-2
     inclination in radians, or a (plane 2, plane 3) pair); the bit starts aligned
     with it unless `initial_bit_inclination` is given. The chord means equal the
-    window means of that history, as consistency requires.
+    window means of that history, as consistency requires. `gauge` (static) turns
+    the bit-tilt saturation on; default `Params.has_tilt_limit`.
     """
-    grid = make_grid(params.segments, steps_per_unit, ncp_sweeps, ncp_polish)
+    if gauge is None:
+        gauge = params.has_tilt_limit
+    grid = make_grid(params.segments, steps_per_unit, ncp_sweeps, ncp_polish, gauge)
     dtype = dtype or jnp.result_type(params.eta_pi, float)
     hole = _as_direction(initial_inclination, dtype)
     bit = hole if initial_bit_inclination is None else _as_direction(initial_bit_inclination, dtype)
@@ -162,7 +202,7 @@ def init_state(params: Params, steps_per_unit: int, initial_inclination=0.0, ini
         bit_direction=bit,
         chords=jnp.broadcast_to(hole, (n, 2)),
         history=history,
-        contact_force=jnp.zeros((n - 1, 2), dtype=dtype),
+        contact_force=jnp.zeros((grid.n_contacts, 2), dtype=dtype),
         compensation=jnp.zeros((n + 1, 2), dtype=dtype),
         grid=grid,
     )
@@ -185,28 +225,48 @@ class _Model(NamedTuple):
 
 
 def _evaluate(params: Params, x, fc, sigma, chords0, lead_trail, rss):
-    """Rates, offsets and statics for ``x = (θ0, y)`` at one stage.
+    """Rates, statics and contact offsets for ``x = (θ0, y)`` at one stage.
 
     `lead_trail` is ``(n, 2)``: the partial integrals at each chord's trailing end.
+    `fc` holds the stabilizer wall forces, then (when it has one more row) the bit
+    gauge's reaction ``F_g``. Returns ``(rates, statics, Θ0, chords, offsets)`` with
+    `offsets` the stabilizer offsets δ followed by the bit tilt ψ when the gauge is
+    modelled.
     """
     seg = np.asarray(params.segments)
+    m = len(seg) - 1
     theta = x[:2]
     y = x[2:]
     lead = jnp.concatenate([y[None, :], lead_trail[:-1]], axis=0)
     chords = chords0 + (lead - lead_trail) / seg[:, None]
     g = chords - theta[None, :]
     load = jnp.stack([-params.weight * sigma, jnp.zeros_like(sigma)])
-    resp = bha_statics(params.segments, g, rss, params.rss_position, load, fc)
+    resp = bha_statics(params.segments, g, rss, params.rss_position, load, fc[:m])
     dtheta = bit_rate(resp.bit_moment, params.eta_pi, params.epsilon, params.flip)
-    Theta0 = hole_direction(theta, resp.bit_force, params.eta_pi, params.walk)
-    return jnp.concatenate([dtheta, Theta0]), resp, Theta0, chords
+    offsets = resp.deflection
+    if fc.shape[0] > m:
+        # the cutters carry F0 + F_g; the gauge the rest (tilt_force)
+        Theta0 = hole_direction(theta, resp.bit_force + fc[m], params.eta_pi, params.walk)
+        offsets = jnp.concatenate([offsets, (theta - Theta0)[None, :]], axis=0)
+    else:
+        Theta0 = hole_direction(theta, resp.bit_force, params.eta_pi, params.walk)
+    return jnp.concatenate([dtheta, Theta0]), resp, Theta0, chords, offsets
+
+
+def gauge_radius(tilt_limit, dtype=None):
+    """The disc radius the solver uses for the bit gauge: ψ*, with ``∞`` (no
+    saturation) replaced by 10⁶ rad, which a tilt never reaches (a rollout counts
+    |ψ| > 1 rad as blown up), so the gauge row stays exactly force-free."""
+    t = jnp.asarray(tilt_limit, dtype=dtype)
+    return jnp.where(jnp.isinf(t), jnp.asarray(1e6, t.dtype), t)
 
 
 def _model(params: Params, grid: Grid, dtype, smoothing=None) -> _Model:
     n = params.n_stabilizers
     m = n - 1
+    mt = grid.n_contacts
     z4 = jnp.zeros((4,), dtype)
-    zf = jnp.zeros((m, 2), dtype)
+    zf = jnp.zeros((mt, 2), dtype)
     zs = jnp.zeros((), dtype)
     zc = jnp.zeros((n, 2), dtype)
     zr = jnp.zeros((2,), dtype)
@@ -215,7 +275,7 @@ def _model(params: Params, grid: Grid, dtype, smoothing=None) -> _Model:
         return _evaluate(params, x, fc, s, zc, zc, zr)[0]
 
     def defl(x, fc, s):
-        return _evaluate(params, x, fc, s, zc, zc, zr)[1].deflection
+        return _evaluate(params, x, fc, s, zc, zc, zr)[4]
 
     A = jax.jacfwd(rates, 0)(z4, zf, zs)
     B = jax.jacfwd(rates, 1)(z4, zf, zs)
@@ -225,9 +285,16 @@ def _model(params: Params, grid: Grid, dtype, smoothing=None) -> _Model:
     hg = grid.h * rk.GAMMA
     Minv = jnp.linalg.inv(jnp.eye(4, dtype=dtype) - hg * A)
     QMinv = jnp.einsum("iak,kl->ial", Q, Minv)
-    C_static = isotropic_compliance(jnp.asarray(contact_compliance(params.segments), dtype=dtype))
+    if grid.gauge:
+        # the tilt couples to the wall forces (through F0) but not back: a block
+        # lower-triangular static compliance, (i, j, a, b) = ∂offset_ia/∂F_jb
+        C_static = jax.jacfwd(defl, 1)(z4, zf, zs).transpose(0, 2, 1, 3)
+        clearance = jnp.concatenate([params.clearances().astype(dtype),
+                                     gauge_radius(params.tilt_limit, dtype)[None]])
+    else:
+        C_static = isotropic_compliance(jnp.asarray(contact_compliance(params.segments), dtype=dtype))
+        clearance = params.clearances().astype(dtype)
     C_stage = C_static + hg * jnp.einsum("ial,ljb->ijab", QMinv, B)
-    clearance = params.clearances().astype(dtype)
     if smoothing is not None:
         smoothing = jnp.asarray(smoothing, dtype=dtype)
     return _Model(A, B, a_sigma, Q, q_sigma, Minv, QMinv, C_static, C_stage, clearance, smoothing)
@@ -277,8 +344,8 @@ def _step_core(grid: Grid, params: Params, model: _Model, bit_direction, chords0
 
     def offsets(trail, sigma):
         zx = jnp.zeros((4,), dtype)
-        e, resp, _, _ = _evaluate(params, zx, zf, jnp.zeros((), dtype), chords0, trail, rss)
-        return e + model.a_sigma * sigma, resp.deflection + model.q_sigma * sigma
+        e, _, _, _, off = _evaluate(params, zx, zf, jnp.zeros((), dtype), chords0, trail, rss)
+        return e + model.a_sigma * sigma, off + model.q_sigma * sigma
 
     def mv(Mx, v):
         return jnp.einsum("kl,l->k", Mx, v)
@@ -296,9 +363,11 @@ def _step_core(grid: Grid, params: Params, model: _Model, bit_direction, chords0
     res = jnp.max(contact_residual(q1, model.C_static, R, F1, mu), initial=0.0)
     k1 = e1 + mv(model.A, x1) + force_rates(F1)
     # full statics at the grid point, for the outputs only (dropped by XLA when unused)
-    _, resp1, Theta0, _ = _evaluate(params, x1, F1, sigma1, chords0, zero_c, rss)
-    out = StepOutput(Theta0, bit_direction, chords0, F1, resp1.deflection, resp1.bit_force,
-                     resp1.bit_moment, resp1.ideal_force, res)
+    _, resp1, Theta0, _, _ = _evaluate(params, x1, F1, sigma1, chords0, zero_c, rss)
+    m = params.n_nonideal
+    gauge = -F1[m] if grid.gauge else jnp.zeros((2,), dtype)
+    out = StepOutput(Theta0, bit_direction, chords0, F1[:m], resp1.deflection, resp1.bit_force,
+                     resp1.bit_moment, resp1.ideal_force, res, gauge)
 
     # Stages are solved for the increments d = x − x1 (small numbers, so float32 keeps
     # their digits); f(x1 + d) = f1 + A d + B F with f1 = e + A x1.
