@@ -126,6 +126,11 @@ def _sweep(sc, out: Path, quiet: bool) -> list[Path]:
         for i in range(sc.params.n_nonideal):
             row[f"contact_fraction_{i + 1}"] = f"{res.contact_fraction[ix][i]:.4f}"
             row[f"max_contact_force_{i + 1}"] = f"{res.max_contact_force[ix][i]:.6e}"
+        if sc.params.has_tilt_limit or "tilt_limit" in names:  # limit cycles (bit-tilt saturation)
+            row.update(pitch=f"{res.pitch[ix]:.6e}", curvature_amplitude=f"{res.curvature_amplitude[ix]:.6e}",
+                       spiral_radius=f"{res.spiral_radius[ix]:.6e}", circularity=f"{res.circularity[ix]:.4f}",
+                       saturated_fraction=f"{res.saturated_fraction[ix]:.4f}",
+                       max_gauge_force=f"{res.max_gauge_force[ix]:.6e}")
         rows.append(row)
     written = [_write_csv(out / "sweep.csv", rows, f"bpm_jax sweep: {sc.title}; scaled units")]
     if sorted(names) == ["clearance", "eta_pi"]:

@@ -50,10 +50,10 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
 
 __all__ = ["Scenario", "ScenarioError", "load_scenario"]
 
-_PARAMS = ("segments", "rss_position", "eta_pi", "epsilon", "walk", "flip", "weight", "clearance")
+_PARAMS = ("segments", "rss_position", "eta_pi", "epsilon", "walk", "flip", "weight", "clearance", "tilt_limit")
 _PHYSICAL = ("segment_lengths", "stabilizer_positions", "rss_pad_distance", "flexural_stiffness", "weight_on_bit",
              "distributed_weight", "clearance", "eta", "chi", "epsilon", "interface", "walk_deg", "flip_deg",
-             "rss_limit_kn")
+             "rss_limit_kn", "tilt_limit_deg", "gauge_length", "gauge_clearance")
 _RSS = ("force", "step_at", "breaks", "forces", "force_kn", "forces_kn", "breaks_m", "step_at_m")
 _RUN = ("length", "length_m", "steps_per_unit", "initial_inclination", "initial_inclination_deg", "azimuth_deg",
         "snap", "float32")

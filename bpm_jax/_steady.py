@@ -8,7 +8,10 @@ contact problem for those ``g``; and the bit law requires
 ``εηΠ κ = −R(ς) m0``  and  ``ηΠ ψ = R(ϖ) F0``.
 
 Four unknowns (κ, ψ); the equations are piecewise smooth (through the contact
-law), solved by Newton's method with the contact solve's implicit tangent. Gravity
+law), solved by Newton's method with the contact solve's implicit tangent. With a
+tilt limit ψ* the bit law becomes ``ηΠ ψ = R(ϖ)(F0 − G)`` with the gauge force G
+of `bpm_jax._step` (the tilt projected onto |ψ| ≤ ψ*), so the steady build rate
+saturates: a larger RSS force then loads the gauge instead of steering. Gravity
 uses a fixed inclination (the steady state is the limit at that inclination; it
 drifts slowly as the hole inclines).
 """
@@ -23,8 +26,10 @@ import numpy as np
 
 from ._bha import bha_statics, contact_compliance
 from ._bit import bit_rate, hole_direction
-from ._contact import contact_residual, isotropic_compliance, solve_contact
+from ._bit import rotate
+from ._contact import contact_residual, isotropic_compliance, single_contact, solve_contact
 from ._params import Params
+from ._step import gauge_radius
 
 __all__ = ["SteadyState", "steady_state"]
 
@@ -37,6 +42,8 @@ class SteadyState(NamedTuple):
     - `contact_force`: ``(n-1, 2)`` constant wall forces; `stabilizer_offset` δ.
     - `bit_force`, `bit_moment`: ``(2,)``.
     - `residual`: max |bit-law residual| (scaled), `ncp_residual`: contact KKT residual.
+    - `gauge_force`: ``(2,)`` the part of `bit_force` the bit gauge carries (zero
+      unless the tilt is saturated, |ψ| = ψ*).
     """
 
     curvature: jax.Array
@@ -47,6 +54,7 @@ class SteadyState(NamedTuple):
     bit_moment: jax.Array
     residual: jax.Array
     ncp_residual: jax.Array
+    gauge_force: jax.Array
 
 
 def steady_state(params: Params, rss_force, inclination=0.0, *, iterations: int = 12,
@@ -67,7 +75,7 @@ def steady_state(params: Params, rss_force, inclination=0.0, *, iterations: int 
     R = params.clearances().astype(dtype)
     load = jnp.stack([-params.weight * jnp.sin(jnp.asarray(inclination, dtype)), jnp.zeros((), dtype)])
 
-    def solve(u):
+    def solve(u, with_gauge):
         kappa, psi = u[:2], u[2:]
         g = -mids[:, None] * kappa[None, :] - psi[None, :]
         free = bha_statics(params.segments, g, f, params.rss_position, load, jnp.zeros((m, 2), dtype))
@@ -75,15 +83,31 @@ def steady_state(params: Params, rss_force, inclination=0.0, *, iterations: int 
         resp = bha_statics(params.segments, g, f, params.rss_position, load, F)
         # Θ0 − θ0 = −ψ and dθ0/dξ = κ
         r_rate = kappa - bit_rate(resp.bit_moment, params.eta_pi, params.epsilon, params.flip)
-        r_dir = -psi - (hole_direction(jnp.zeros(2, dtype), resp.bit_force, params.eta_pi, params.walk))
-        return jnp.concatenate([r_rate * params.eta_pi * params.epsilon, r_dir * params.eta_pi]), (F, free, resp)
+        Fg = gauge(resp.bit_force) if with_gauge else jnp.zeros((2,), dtype)
+        r_dir = -psi - (hole_direction(jnp.zeros(2, dtype), resp.bit_force + Fg, params.eta_pi, params.walk))
+        return jnp.concatenate([r_rate * params.eta_pi * params.epsilon, r_dir * params.eta_pi]), (F, free, resp, Fg)
 
-    u = jnp.zeros((4,), dtype)
-    for _ in range(iterations):
-        r, _ = solve(u)
-        J = jax.jacfwd(lambda v: solve(v)[0])(u)
-        u = u - jnp.linalg.solve(J, r)
-    r, (F, free, resp) = solve(u)
+    def gauge(F0):
+        # the cutters carry F0 + F_g (F_g = −G) with the tilt R(ϖ)(F0 + F_g)/ηΠ on |ψ| ≤ ψ*
+        c = rotate(jnp.eye(2, dtype=dtype), params.walk).T / params.eta_pi  # (2, 2) matrix R(ϖ)/ηΠ
+        return single_contact(c @ F0, c, gauge_radius(params.tilt_limit, dtype))
+
+    def newton(u, with_gauge):
+        res = lambda v: solve(v, with_gauge)[0]
+        for _ in range(iterations):
+            u = u - jnp.linalg.solve(jax.jacfwd(res)(u), res(u))
+        return u
+
+    u = newton(jnp.zeros((4,), dtype), False)
+    if params.has_tilt_limit:
+        # continue from the unsaturated state with its tilt pulled onto the disc (the
+        # kinked law sends Newton from a cold start to the wrong side of the disc)
+        psi = u[2:]
+        r0 = jnp.sqrt(jnp.sum(psi * psi))
+        lim = gauge_radius(params.tilt_limit, dtype)
+        scale = jnp.where(r0 > lim, lim / jnp.where(r0 > lim, r0, 1.0), 1.0)
+        u = newton(jnp.concatenate([u[:2], psi * scale]), True)
+    r, (F, free, resp, Fg) = solve(u, params.has_tilt_limit)
     ncp = jnp.max(contact_residual(free.deflection, Cb, R, F), initial=0.0)
     return SteadyState(u[:2], u[2:], F, resp.deflection, resp.bit_force, resp.bit_moment,
-                       jnp.max(jnp.abs(r)), ncp)
+                       jnp.max(jnp.abs(r)), ncp, -Fg)

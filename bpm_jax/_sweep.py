@@ -29,7 +29,7 @@ __all__ = ["sweep", "SweepResult", "STATUS"]
 #: Status codes of `SweepResult.status`, by index.
 STATUS = ("settled", "decaying", "bounded", "growing", "blew_up")
 
-_LEAVES = ("rss_position", "eta_pi", "epsilon", "walk", "flip", "weight", "clearance")
+_LEAVES = ("rss_position", "eta_pi", "epsilon", "walk", "flip", "weight", "clearance", "tilt_limit")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,6 +59,22 @@ class SweepResult:
       computed from clipped values (so no NaN or inf leaks out) and are
       meaningless; `status` says "blew_up".
     - `blowup_at`: ξ where the case blew up (`length` if it did not).
+
+    Limit cycles (bit-tilt saturation, `Params.tilt_limit`), from the hole
+    curvature κ = dΘ0/dξ in W2 about its W1 mean:
+
+    - `pitch`: period of the oscillation along the hole, in ℓ1 (times ℓ1 gives
+      metres), from the mean crossings of κ in the plane where it swings most:
+      ``2 (t_last − t_first)/(crossings − 1)``. NaN with fewer than 3 crossings,
+      and for settled or blown-up cases.
+    - `curvature_amplitude`: half the peak-to-peak κ in W2, max over the planes
+      (rad per ℓ1): the dogleg oscillation.
+    - `spiral_radius`: lateral amplitude of the hole axis about its mean path,
+      ``curvature_amplitude · (pitch/2π)²`` (exact for a helix or a sine; ℓ1 units).
+    - `circularity`: ``min |ψ − ψ̄| / max |ψ − ψ̄|`` over W2 (ψ̄ the W1 mean tilt):
+      near 1 for a circular spiral, near 0 for planar rippling.
+    - `saturated_fraction`: fraction of the W2 steps with the bit gauge loaded
+      (|ψ| = ψ*); `max_gauge_force`: largest gauge force |G| over the run.
     """
 
     shape: tuple[int, ...]
@@ -74,6 +90,12 @@ class SweepResult:
     ncp_residual_max: np.ndarray
     blew_up: np.ndarray
     blowup_at: np.ndarray
+    pitch: np.ndarray
+    curvature_amplitude: np.ndarray
+    spiral_radius: np.ndarray
+    circularity: np.ndarray
+    saturated_fraction: np.ndarray
+    max_gauge_force: np.ndarray
 
     @property
     def stable(self) -> np.ndarray:
@@ -90,6 +112,8 @@ class SweepResult:
 
 def _leaf_values(params: Params, name: str):
     v = getattr(params, name)
+    if v is None:
+        return None
     if isinstance(v, jax.core.Tracer):
         raise ValueError("sweep is a host-side driver: pass concrete Params (it vmaps and jits itself)")
     return np.asarray(v, dtype=float)
@@ -101,6 +125,9 @@ def _cases_from_params(params: Params):
     shapes, vals = [], {}
     for name in _LEAVES:
         v = _leaf_values(params, name)
+        if v is None:  # tilt_limit=None: no saturation
+            vals[name] = None
+            continue
         if name == "clearance":
             if m == 0:
                 vals[name] = None
@@ -171,6 +198,11 @@ def _cases(params, grid):
     for name in _LEAVES:
         if name == "clearance" and m == 0:
             vals[name] = None
+        elif name == "tilt_limit":
+            # cases without a tilt limit join those with one as ψ* = ∞ (never saturates)
+            t = [v[name] for v, _ in per]
+            vals[name] = None if all(x is None for x in t) else np.asarray(
+                [np.inf if x is None else x for x in t], dtype=float)
         else:
             vals[name] = np.stack([v[name] for v, _ in per])
     return segs, vals, (len(params),)
@@ -197,7 +229,7 @@ def _case_metrics(leaves, forces, init, grid, N, w, blowup, dtype):
         kw["clearance"] = ()
     params = Params(grid.segments, **kw)  # traced under vmap: not validated (done up front)
     state = init_state(params, grid.steps_per_unit, init[0], init[1], ncp_sweeps=grid.ncp_sweeps,
-                       ncp_polish=grid.ncp_polish, dtype=dtype)
+                       ncp_polish=grid.ncp_polish, dtype=dtype, gauge=grid.gauge)
     model = _model(params, grid, dtype)
     h = grid.h
     j1, j2 = N - 2 * w, N - w
@@ -219,6 +251,9 @@ def _case_metrics(leaves, forces, init, grid, N, w, blowup, dtype):
         psi_prev=z2, d1=zero, d2=zero, dref=zero, pmax=jnp.full(2, -jnp.inf, dtype), pmin=jnp.full(2, jnp.inf, dtype),
         s0=zero, st=zero, stt=zero, sy=z2, sty=z2, contact=zm, fmax=zm, ncp=zero, bad=jnp.zeros((), bool),
         jbad=jnp.asarray(N, jnp.int32),
+        # limit-cycle metrics: W1 means of κ and ψ, then crossings and extremes in W2
+        Theta_prev=z2, x_prev=z2, k1=z2, psi1=z2, kmax=jnp.full(2, -jnp.inf, dtype), kmin=jnp.full(2, jnp.inf, dtype),
+        ncross=z2, tfirst=z2, tlast=z2, rmax=zero, rmin=jnp.asarray(jnp.inf, dtype), sat=zero, gmax=zero,
     )
 
     def body(carry, f):
@@ -235,6 +270,12 @@ def _case_metrics(leaves, forces, init, grid, N, w, blowup, dtype):
         t = (j - j2).astype(dtype) * h
         fc = big(out.contact_force)
         fn = norm(fc) if m else zm
+        kappa = jnp.where(j > 0, (Theta - acc["Theta_prev"]) / h, 0.0)
+        x = kappa - acc["k1"] / w  # deviation from the W1 mean curvature (W1 complete in W2)
+        cross = in2 & (j > j2) & (x * acc["x_prev"] < 0)
+        tc = t - h * x / jnp.where(cross, x - acc["x_prev"], 1.0)
+        r = norm(psi - acc["psi1"] / w)
+        gn = norm(big(out.gauge_force))
         a = dict(
             psi_prev=psi,
             d1=jnp.where(in1, jnp.maximum(acc["d1"], rate), acc["d1"]),
@@ -252,6 +293,19 @@ def _case_metrics(leaves, forces, init, grid, N, w, blowup, dtype):
             ncp=jnp.maximum(acc["ncp"], big(out.ncp_residual)),
             bad=acc["bad"] | bad,
             jbad=jnp.where(bad & ~acc["bad"], j, acc["jbad"]),
+            Theta_prev=Theta,
+            x_prev=x,
+            k1=acc["k1"] + in1 * kappa,
+            psi1=acc["psi1"] + in1 * psi,
+            kmax=jnp.where(in2, jnp.maximum(acc["kmax"], kappa), acc["kmax"]),
+            kmin=jnp.where(in2, jnp.minimum(acc["kmin"], kappa), acc["kmin"]),
+            ncross=acc["ncross"] + cross,
+            tfirst=jnp.where(cross & (acc["ncross"] == 0), tc, acc["tfirst"]),
+            tlast=jnp.where(cross, tc, acc["tlast"]),
+            rmax=jnp.where(in2, jnp.maximum(acc["rmax"], r), acc["rmax"]),
+            rmin=jnp.where(in2, jnp.minimum(acc["rmin"], r), acc["rmin"]),
+            sat=acc["sat"] + in2 * (gn > 0),
+            gmax=jnp.maximum(acc["gmax"], gn),
         )
         return (st2, a), None
 
@@ -264,7 +318,18 @@ def _case_metrics(leaves, forces, init, grid, N, w, blowup, dtype):
     curvature = (acc["s0"] * acc["sty"] - acc["st"] * acc["sy"]) / jnp.where(den > 0, den, 1.0)
     tiny = jnp.finfo(dtype).tiny
     growth = (jnp.log(acc["d2"] + tiny) - jnp.log(acc["d1"] + tiny)) / (w * h)
+    swing = acc["kmax"] - acc["kmin"]
+    c = jnp.argmax(swing)  # the plane where κ swings most
+    nc = acc["ncross"][c]
+    pitch = jnp.where(nc >= 3, 2.0 * (acc["tlast"][c] - acc["tfirst"][c]) / jnp.where(nc >= 3, nc - 1, 1.0), jnp.nan)
+    kamp = jnp.max(swing) / 2
     return dict(
+        pitch=jnp.where(bad, jnp.nan, pitch),
+        curvature_amplitude=jnp.where(bad, 0.0, kamp),
+        spiral_radius=jnp.where(bad, 0.0, kamp * (pitch / (2 * jnp.pi)) ** 2),
+        circularity=jnp.where(bad | (acc["rmax"] <= 0), 0.0, acc["rmin"] / jnp.where(acc["rmax"] > 0, acc["rmax"], 1.0)),
+        saturated_fraction=jnp.where(bad, 0.0, acc["sat"] / w),
+        max_gauge_force=jnp.where(bad, 0.0, acc["gmax"]),
         curvature=jnp.where(bad, 0.0, curvature),
         final_direction=Theta_end,
         final_tilt=psi_end,
@@ -361,7 +426,7 @@ def sweep(
     flat, B = _flat(vals, shape, m)
     # validate every case at once (Params accepts batched concrete leaves)
     Params(segments, **{k: flat[k] for k in flat}, **({} if m else {"clearance": ()}))
-    g = make_grid(segments, steps_per_unit, ncp_sweeps, ncp_polish)
+    g = make_grid(segments, steps_per_unit, ncp_sweeps, ncp_polish, gauge="tilt_limit" in flat)
     N = _n_steps(length, g.steps_per_unit)
     win = length / 4 if window is None else float(window)
     w = int(round(win * g.steps_per_unit))
@@ -409,6 +474,9 @@ def sweep(
     status = np.where(growth > rate_tol, 3, np.where(growth < -rate_tol, 1, 2))
     status = np.where(res["settled"], 0, status)
     status = np.where(res["blew_up"], 4, status).astype(np.int8)
+    no_cycle = (status == 0) | (status == 4)
+    pitch = np.where(no_cycle, np.nan, res["pitch"])
+    radius = np.where(no_cycle, 0.0, np.nan_to_num(res["spiral_radius"], nan=0.0))
 
     def shaped(x):
         return x.reshape(shape + x.shape[1:])
@@ -428,4 +496,10 @@ def sweep(
         ncp_residual_max=shaped(res["ncp_residual_max"]),
         blew_up=shaped(res["blew_up"]),
         blowup_at=shaped(res["blowup_at"]),
+        pitch=shaped(pitch),
+        curvature_amplitude=shaped(res["curvature_amplitude"]),
+        spiral_radius=shaped(radius),
+        circularity=shaped(res["circularity"]),
+        saturated_fraction=shaped(res["saturated_fraction"]),
+        max_gauge_force=shaped(res["max_gauge_force"]),
     )

@@ -158,6 +158,9 @@ def from_physical(
     flip_deg=None,
     rss_limit_kn=None,
     rss_force_kn=None,
+    tilt_limit_deg=None,
+    gauge_length=None,
+    gauge_clearance=None,
 ) -> ScaledSetup:
     """Scaled model parameters from a BHA and bit described in SI units.
 
@@ -193,6 +196,12 @@ def from_physical(
       lateral RSS force; scaled as limit·10³/F*.
     - `rss_force_kn`: optional RSS force(s) [kN], shape ``(2,)`` or ``(N, 2)``
       (plane 2, plane 3), scaled by F*; checked against `rss_limit_kn`.
+    - `tilt_limit_deg`: optional bit-tilt saturation ψ* [°] ≥ 0 (`Params.tilt_limit`,
+      radians; an angle, so not scaled); or instead
+    - `gauge_length`, `gauge_clearance`: the bit's gauge length L_g [m] > 0 and its
+      radial gauge clearance c_g [m] ≥ 0 (hole radius minus gauge radius), giving
+      ψ* = c_g/L_g (the tilt at which the back of the gauge meets the wall, small
+      angles). Default: no saturation (model D).
 
     **Returns:** a `ScaledSetup` ``(params, scales, rss_limit, rss_force)``.
 
@@ -303,6 +312,20 @@ def from_physical(
         walk = jnp.deg2rad(_float(0.0 if walk_deg is None else walk_deg))
         flip = jnp.deg2rad(_float(0.0 if flip_deg is None else flip_deg))
 
+    # -- bit-tilt saturation (an angle: not scaled) --------------------------------------
+    tilt = None
+    if tilt_limit_deg is not None:
+        if gauge_length is not None or gauge_clearance is not None:
+            raise ValueError("give tilt_limit_deg or gauge_length with gauge_clearance, not both")
+        _check(tilt_limit_deg, "tilt_limit_deg ψ*", "°", allow_zero=True)
+        tilt = jnp.deg2rad(_float(tilt_limit_deg))
+    elif gauge_length is not None or gauge_clearance is not None:
+        if gauge_length is None or gauge_clearance is None:
+            raise ValueError("a tilt limit from the gauge needs both gauge_length and gauge_clearance (metres)")
+        _check(gauge_length, "gauge_length", "m")
+        _check(gauge_clearance, "gauge_clearance", "m", allow_zero=True)
+        tilt = _float(gauge_clearance) / _float(gauge_length)
+
     # -- scaling ---------------------------------------------------------------------
     scales = Scales.from_stiffness(ell1, flexural_stiffness)
     Fs = scales.force
@@ -315,6 +338,7 @@ def from_physical(
         flip=flip,
         weight=_float(distributed_weight) * ell1 / Fs,
         clearance=() if n == 1 else _float(clearance_m) / ell1,
+        tilt_limit=tilt,
     )
 
     limit = None
