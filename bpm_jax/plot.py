@@ -12,7 +12,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-__all__ = ["step_response", "stability_map", "well_path", "planning"]
+__all__ = ["step_response", "stability_map", "well_path", "planning", "spiral", "lateral_deviation"]
 
 
 def _axes(ax, n, figsize, **kw):
@@ -97,7 +97,7 @@ def stability_map(result, *, metric: str = "growth_rate", boundaries: Mapping[st
     if blew.any():
         a.contourf(xs, ys, blew.T.astype(float), levels=[0.5, 1.5], hatches=["xx"], colors="none")
     cb = fig.colorbar(mesh, ax=a)
-    cb.set_label({"growth_rate": "growth rate [1/ℓ1]"}.get(metric, metric))
+    cb.set_label(_METRIC_LABELS.get(metric, metric))
     styles = iter(["-", "--", ":", "-."])
     handles = []
     for label, val in (boundaries or {}).items():
@@ -114,9 +114,20 @@ def stability_map(result, *, metric: str = "growth_rate", boundaries: Mapping[st
         a.legend(handles=handles, fontsize=8, loc="upper right", framealpha=0.85)
     a.set_xlim(xs.min(), xs.max())
     a.set_ylim(ys.min(), ys.max())
-    a.set_xlabel({"eta_pi": "ηΠ"}.get(x, x))
-    a.set_ylabel({"clearance": "clearance R̃*"}.get(y, y))
+    a.set_xlabel(_AXIS_LABELS.get(x, x))
+    a.set_ylabel(_AXIS_LABELS.get(y, y))
     return fig
+
+
+_METRIC_LABELS = {
+    "growth_rate": "growth rate [1/ℓ1]",
+    "curvature_amplitude": "dogleg oscillation amplitude [rad/ℓ1]",
+    "pitch": "pitch [ℓ1]",
+    "spiral_radius": "spiral radius [ℓ1]",
+    "circularity": "circularity (1 spiral, 0 rippling)",
+    "amplitude": "bit-tilt amplitude [rad]",
+}
+_AXIS_LABELS = {"eta_pi": "ηΠ", "clearance": "clearance R̃*", "tilt_limit": "tilt limit ψ* [rad]"}
 
 
 def well_path(path, *, ax=None, label: str | None = None, units: str = "m"):
@@ -193,4 +204,68 @@ def planning(result, target=None, *, ax=None, limit: float | None = None):
     a1.legend(fontsize=7)
     for a in (a0, a1):
         a.grid(alpha=0.3)
+    return fig
+
+
+def lateral_deviation(traj, start: float | None = None, stop: float | None = None):
+    """Lateral displacement of the hole axis about its mean path, per plane.
+
+    Integrates the hole direction Θ0 along ξ (trapezoids; the lateral offsets are
+    small-angle arcs, ℓ1 units) over ``[start, stop]`` (default: the last quarter)
+    and removes a least-squares quadratic in ξ per plane (the constant-curvature
+    mean path), leaving the oscillation: a circle in the end view for a spiral, a
+    line for planar rippling; the fit absorbs a fraction ~1/(ω · window) of the
+    oscillation, so use a window of many periods. Returns ``(xi, deviation (T, 2))``,
+    plane 2 (high side) then plane 3 (right).
+    """
+    xi = np.asarray(traj.xi, dtype=float)
+    d = np.asarray(traj.hole_direction, dtype=float)
+    lo = xi[0] + 0.75 * (xi[-1] - xi[0]) if start is None else float(start)
+    hi = xi[-1] if stop is None else float(stop)
+    sel = (xi >= lo) & (xi <= hi)
+    if sel.sum() < 4:
+        raise ValueError(f"the window [{lo}, {hi}] holds fewer than 4 samples")
+    x, th = xi[sel], d[sel]
+    pos = np.concatenate([np.zeros((1, 2)), np.cumsum(0.5 * (th[1:] + th[:-1]) * np.diff(x)[:, None], axis=0)])
+    t = x - x.mean()
+    V = np.stack([np.ones_like(t), t, t * t], axis=1)
+    coef, *_ = np.linalg.lstsq(V, pos, rcond=None)
+    return x, pos - V @ coef
+
+
+def spiral(traj, *, start: float | None = None, stop: float | None = None, scales=None, ax=None,
+           label: str | None = None):
+    """The borehole spiral: the hole axis about its mean path, in 3D and end view.
+
+    `traj`: a `Trajectory`; the window ``[start, stop]`` in ξ (default: its last
+    quarter, after the transient). See `lateral_deviation`. With `scales` (a
+    `Scales`), distance is in metres along the hole and the deviation in mm;
+    otherwise in ℓ1 units. `ax`: a 3D Axes and a 2D Axes.
+    """
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        fig = plt.figure(figsize=(12, 4.8))
+        axes = [fig.add_subplot(1, 2, 1, projection="3d"), fig.add_subplot(1, 2, 2)]
+    else:
+        fig, axes = _axes(ax, 2, None)
+    a3, ae = axes
+    x, dev = lateral_deviation(traj, start, stop)
+    if scales is not None:
+        ell = float(np.asarray(scales.length))
+        x, dev, ux, ud = x * ell, dev * ell * 1e3, "m", "mm"
+    else:
+        ux, ud = "ℓ1", "ℓ1"
+    a3.plot(x, dev[:, 1], dev[:, 0], lw=1.0, label=label)
+    a3.set_xlabel(f"along hole [{ux}]")
+    a3.set_ylabel(f"right (plane 3) [{ud}]")
+    a3.set_zlabel(f"high side (plane 2) [{ud}]")
+    ae.plot(dev[:, 1], dev[:, 0], lw=1.0, label=label)
+    ae.set_xlabel(f"right (plane 3) [{ud}]")
+    ae.set_ylabel(f"high side (plane 2) [{ud}]")
+    ae.set_title("end view (looking down the hole)")
+    ae.set_aspect("equal", adjustable="datalim")
+    ae.grid(alpha=0.3)
+    if label:
+        ae.legend(fontsize=8)
     return fig

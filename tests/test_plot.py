@@ -47,3 +47,24 @@ def test_stability_map_draws_metric_and_boundaries():
     with pytest.raises(ValueError, match="2-D grid"):
         bpm.plot.stability_map(bpm.sweep([bench()], bpm.rss_step(1.0, (2e-2, 0.0)), 8.0, 25))
     plt.close("all")
+
+
+def test_lateral_deviation_and_spiral_of_a_known_helix():
+    # Θ0 = κ̄ξ + a(cos ωξ, sin ωξ): the hole axis circles its mean path with radius a/ω
+    from types import SimpleNamespace
+
+    xi = np.linspace(0.0, 40.0, 8001)
+    a, w, kbar = 2e-3, 4.5, np.array([0.01, -0.004])
+    d = kbar[None, :] * xi[:, None] + a * np.stack([np.cos(w * xi), np.sin(w * xi)], axis=1)
+    tr = SimpleNamespace(xi=xi, hole_direction=d)
+    x, dev = bpm.plot.lateral_deviation(tr, start=10.0)
+    r = np.linalg.norm(dev, axis=1)
+    np.testing.assert_allclose(r, a / w, rtol=2e-2)  # the quadratic fit absorbs ~1/(ω·window) of it
+    assert x[0] >= 10.0 and x[-1] == 40.0
+    sc = bpm.Scales.from_stiffness(3.66, 7.2e6)
+    fig = bpm.plot.spiral(tr, start=10.0, scales=sc)
+    line = fig.axes[1].get_lines()[0]
+    np.testing.assert_allclose(np.hypot(line.get_xdata(), line.get_ydata()), a / w * 3.66e3, rtol=2e-2)  # mm
+    plt.close(fig)
+    with pytest.raises(ValueError, match="fewer than 4"):
+        bpm.plot.lateral_deviation(tr, start=39.9999)
