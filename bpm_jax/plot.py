@@ -215,7 +215,7 @@ def lateral_deviation(traj, start: float | None = None, stop: float | None = Non
     and removes a least-squares quadratic in ξ per plane (the constant-curvature
     mean path), leaving the oscillation: a circle in the end view for a spiral, a
     line for planar rippling; the fit absorbs a fraction ~1/(ω · window) of the
-    oscillation, so use a window of many periods. Returns ``(xi, deviation (T, 2))``,
+    oscillation (a few % near the window ends), so use a window of many periods. Returns ``(xi, deviation (T, 2))``,
     plane 2 (high side) then plane 3 (right).
     """
     xi = np.asarray(traj.xi, dtype=float)
