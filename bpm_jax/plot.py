@@ -212,11 +212,11 @@ def lateral_deviation(traj, start: float | None = None, stop: float | None = Non
 
     Integrates the hole direction Θ0 along ξ (trapezoids; the lateral offsets are
     small-angle arcs, ℓ1 units) over ``[start, stop]`` (default: the last quarter)
-    and removes a least-squares quadratic in ξ per plane (the constant-curvature
-    mean path), leaving the oscillation: a circle in the end view for a spiral, a
-    line for planar rippling; the fit absorbs a fraction ~1/(ω · window) of the
-    oscillation (a few % near the window ends), so use a window of many periods. Returns ``(xi, deviation (T, 2))``,
-    plane 2 (high side) then plane 3 (right).
+    and removes a (Hann-weighted) least-squares quadratic in ξ per plane (the
+    constant-curvature mean path), leaving the oscillation: a circle in the end
+    view for a spiral, a line for planar rippling. Use a window of several
+    periods. Returns ``(xi, deviation (T, 2))``, plane 2 (high side) then plane 3
+    (right).
     """
     xi = np.asarray(traj.xi, dtype=float)
     d = np.asarray(traj.hole_direction, dtype=float)
@@ -229,7 +229,10 @@ def lateral_deviation(traj, start: float | None = None, stop: float | None = Non
     pos = np.concatenate([np.zeros((1, 2)), np.cumsum(0.5 * (th[1:] + th[:-1]) * np.diff(x)[:, None], axis=0)])
     t = x - x.mean()
     V = np.stack([np.ones_like(t), t, t * t], axis=1)
-    coef, *_ = np.linalg.lstsq(V, pos, rcond=None)
+    # a Hann-weighted fit: a plain one leaks the oscillation into the polynomial
+    # (several % near the window ends); the taper makes the leak negligible
+    sw = np.sqrt(np.sin(np.pi * (x - x[0]) / (x[-1] - x[0])) ** 2 + 1e-3)[:, None]
+    coef, *_ = np.linalg.lstsq(V * sw, pos * sw, rcond=None)
     return x, pos - V @ coef
 
 

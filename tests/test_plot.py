@@ -59,13 +59,12 @@ def test_lateral_deviation_and_spiral_of_a_known_helix():
     tr = SimpleNamespace(xi=xi, hole_direction=d)
     x, dev = bpm.plot.lateral_deviation(tr, start=10.0)
     r = np.linalg.norm(dev, axis=1)
-    np.testing.assert_allclose(r, a / w, rtol=5e-2)  # the quadratic fit absorbs a little of it (ends)
-    np.testing.assert_allclose(np.median(r), a / w, rtol=1e-2)
+    np.testing.assert_allclose(r, a / w, rtol=1e-3)
     assert x[0] >= 10.0 and x[-1] == 40.0
     sc = bpm.Scales.from_stiffness(3.66, 7.2e6)
     fig = bpm.plot.spiral(tr, start=10.0, scales=sc)
     line = fig.axes[1].get_lines()[0]
-    np.testing.assert_allclose(np.hypot(line.get_xdata(), line.get_ydata()), a / w * 3.66e3, rtol=5e-2)  # mm
+    np.testing.assert_allclose(np.hypot(line.get_xdata(), line.get_ydata()), a / w * 3.66e3, rtol=1e-3)  # mm
     plt.close(fig)
     with pytest.raises(ValueError, match="fewer than 4"):
         bpm.plot.lateral_deviation(tr, start=39.9999)
