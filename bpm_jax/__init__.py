@@ -1,7 +1,9 @@
 """bpm_jax: a JAX-accelerated, differentiable borehole propagation model.
 
 Model D of the seed thesis (3D, push-the-bit RSS, non-ideal stabilizers with
-Signorini contact in a circular hole), in scaled variables.
+Signorini contact in a circular hole), in scaled variables, with extensions:
+bit-tilt saturation (`Params.tilt_limit`), elliptical clearances and clearance
+profiles along depth, and exact 3D kinematics (``simulate(kinematics="exact")``).
 """
 
 from ._actuation import RssSchedule as RssSchedule
@@ -20,6 +22,17 @@ from ._contact import contact_residual as contact_residual
 from ._contact import smooth_single_contact as smooth_single_contact
 from ._contact import single_contact as single_contact
 from ._contact import solve_contact as solve_contact
+from ._ellipse import ellipse_contact_residual as ellipse_contact_residual
+from ._ellipse import project_ellipse as project_ellipse
+from ._ellipse import solve_contact_ellipse as solve_contact_ellipse
+from ._exact import ExactState as ExactState
+from ._exact import ExactStepOutput as ExactStepOutput
+from ._exact import ExactTrajectory as ExactTrajectory
+from ._exact import exact_step as exact_step
+from ._exact import high_side_toolface as high_side_toolface
+from ._exact import init_exact_state as init_exact_state
+from ._exact import initial_frame as initial_frame
+from ._exact import simulate_exact as simulate_exact
 from ._inverse import DirectionRecord as DirectionRecord
 from ._inverse import FitResult as FitResult
 from ._inverse import PlanResult as PlanResult
@@ -27,6 +40,8 @@ from ._inverse import SteeringTarget as SteeringTarget
 from ._inverse import fit_params as fit_params
 from ._inverse import plan_rss as plan_rss
 from ._params import Params as Params
+from ._profile import ClearanceProfile as ClearanceProfile
+from ._profile import stabilizer_clearances as stabilizer_clearances
 from ._rollout import DEFAULT_STEPS_PER_UNIT as DEFAULT_STEPS_PER_UNIT
 from ._rollout import Trajectory as Trajectory
 from ._rollout import simulate as simulate

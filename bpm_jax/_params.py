@@ -17,7 +17,8 @@ import numpy as np
 __all__ = ["Params"]
 
 #: The array leaves of `Params`, in pytree order.
-_LEAF_NAMES = ("rss_position", "eta_pi", "epsilon", "walk", "flip", "weight", "clearance", "tilt_limit")
+_LEAF_NAMES = ("rss_position", "eta_pi", "epsilon", "walk", "flip", "weight", "clearance", "tilt_limit",
+               "clearance_minor", "clearance_angle")
 
 
 def _is_concrete(x: Any) -> bool:
@@ -110,6 +111,14 @@ class Params:
       gauge clearance / gauge length). ``None`` versus a value is static (the
       step solves one more contact row); ``inf`` is a value that never saturates,
       for sweeps that mix saturated and unsaturated cases.
+    - `clearance_minor`: ``None`` (default: circular holes) or the minor semi-axis
+      ``b`` of an elliptical clearance per non-ideal stabilizer (scalar or one per
+      stabilizer), ``0 ≤ b ≤ clearance``; `clearance` is then the major semi-axis
+      ``a``. The stabilizer centre is confined to that ellipse (`bpm_jax._ellipse`);
+      ``b = clearance`` is the circle. Static like `tilt_limit` (``None`` or not).
+    - `clearance_angle`: direction of the major axis from the high side (plane 2)
+      toward plane 3, radians (scalar or one per stabilizer; default 0). Used only
+      with `clearance_minor`.
 
     Every argument except `segments` is an array leaf, so `Params` can be built
     inside `jax.jit`, `jax.vmap` and `jax.grad`, and is itself a pytree (``grad``
@@ -129,6 +138,8 @@ class Params:
     weight: Any = 0.0
     clearance: Any = ()
     tilt_limit: Any = None
+    clearance_minor: Any = None
+    clearance_angle: Any = None
 
     def __post_init__(self):
         segs = self.segments
@@ -206,6 +217,25 @@ class Params:
                 if np.any(c < 0):
                     raise ValueError(f"clearance R̃* must be ≥ 0, got {c.tolist()}")
 
+        b = _values(self.clearance_minor)
+        if b is not None:
+            if m == 0:
+                raise ValueError("clearance_minor given, but the BHA has no non-ideal stabilizer")
+            if not (b.ndim == 0 or b.shape[-1] == m):
+                raise ValueError(f"clearance_minor must be a scalar or have n - 1 = {m} values, got shape {b.shape}")
+            if not np.all(np.isfinite(b)) or np.any(b < 0):
+                raise ValueError(f"clearance_minor b = {b.tolist()!r} must be finite and ≥ 0")
+            if c is not None and np.any(np.broadcast_to(b, np.broadcast_shapes(b.shape, c.shape))
+                                        > np.broadcast_to(c, np.broadcast_shapes(b.shape, c.shape))):
+                raise ValueError(
+                    f"clearance_minor b = {b.tolist()!r} must not exceed clearance a = {c.tolist()!r} (the major "
+                    "semi-axis); swap them and add π/2 to clearance_angle")
+        ang = _values(self.clearance_angle)
+        if ang is not None:
+            if m == 0:
+                raise ValueError("clearance_angle given, but the BHA has no non-ideal stabilizer")
+            if not (ang.ndim == 0 or ang.shape[-1] == m) or not np.all(np.isfinite(ang)):
+                raise ValueError(f"clearance_angle must be finite, a scalar or {m} values, got {ang.tolist()!r}")
         t = _values(self.tilt_limit)
         if t is not None and not np.all(t >= 0):  # NaN fails too
             raise ValueError(
@@ -245,6 +275,21 @@ class Params:
     def has_tilt_limit(self) -> bool:
         """Whether the bit-tilt saturation is modelled (`tilt_limit` is not ``None``)."""
         return self.tilt_limit is not None
+
+    @property
+    def has_ellipse(self) -> bool:
+        """Whether the clearances are elliptical (`clearance_minor` is not ``None``)."""
+        return self.clearance_minor is not None
+
+    def walls(self):
+        """Elliptical clearances: semi-axes ``(n - 1, 2)`` = (a, b) and major-axis
+        angles ``(n - 1,)`` (a circle has ``a = b``)."""
+        a = self.clearances()
+        m = self.n_nonideal
+        b = a if self.clearance_minor is None else jnp.broadcast_to(jnp.asarray(self.clearance_minor), (m,))
+        ang = jnp.zeros_like(a) if self.clearance_angle is None else jnp.broadcast_to(
+            jnp.asarray(self.clearance_angle), (m,))
+        return jnp.stack([a, jnp.broadcast_to(b, a.shape).astype(a.dtype)], axis=-1), ang.astype(a.dtype)
 
     def replace(self, **changes) -> "Params":
         """Copy with some fields changed (validated like the constructor)."""

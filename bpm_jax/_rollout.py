@@ -114,6 +114,10 @@ def simulate(
     ncp_polish: int = 10,
     checkpoint: int | bool | None = None,
     contact_smoothing=None,
+    clearance_profile=None,
+    kinematics: str = "angles",
+    initial_azimuth=0.0,
+    rss_frame: str = "transported",
 ) -> Trajectory:
     """Simulate the hole drilled from ξ = 0 to ξ = `length`.
 
@@ -151,11 +155,37 @@ def simulate(
       ``δ_i = −R_i F_i/(|F_i| + μ)``, which makes the rollout smooth in every input
       (exact gradients are one-sided where a contact switches). It tends to the
       exact law as μ → 0; ``ncp_residual`` then measures the smoothed law.
+    - `clearance_profile`: ``None`` (default: the clearances of `params`) or a
+      `ClearanceProfile`: semi-axes and orientation of each non-ideal stabilizer's
+      clearance as functions of borehole depth (e.g. `ClearanceProfile.washout`).
+      Stabilizer ``k`` sees the profile at its own depth ``ξ − s̃_k`` (evaluated at
+      every integrator stage), so a change at depth ξ_w reaches it only once the
+      bit has drilled to ξ_w + s̃_k. Replaces `params.clearance`,
+      `clearance_minor` and `clearance_angle`; its values may be traced (vmap,
+      grad). Elliptical walls and profiles use the contact solver of
+      `bpm_jax._ellipse` (no `contact_smoothing`).
+    - `kinematics`: static. ``"angles"`` (default): the seed's (inclination,
+      azimuthal arc) angle variables. ``"exact"``: hole tangent and bit axis as unit
+      3-vectors (`bpm_jax.simulate_exact`, which documents the transported lateral
+      frame the forces are given in): no singularity at vertical, no drift through
+      large turns, and an `ExactTrajectory` with the exact `position`.
+      `initial_azimuth` (radians from north, the frame's plane 2 at vertical) and
+      `rss_frame` (``"transported"`` or ``"high_side"``) apply to it only.
 
     **Returns:** a `Trajectory` with ``N + 1`` samples. Works under `jax.jit`
     (mark `length`, `steps_per_unit` static) and `jax.vmap` over any `Params`
     leaf and over the forces.
     """
+    if kinematics == "exact":
+        from ._exact import simulate_exact
+
+        return simulate_exact(params, rss, length, steps_per_unit, initial_inclination=initial_inclination,
+                              initial_azimuth=initial_azimuth, initial_bit_inclination=initial_bit_inclination,
+                              ncp_sweeps=ncp_sweeps, ncp_polish=ncp_polish, checkpoint=checkpoint,
+                              contact_smoothing=contact_smoothing, rss_frame=rss_frame,
+                              clearance_profile=clearance_profile)
+    if kinematics != "angles":
+        raise ValueError(f'kinematics must be "angles" or "exact", got {kinematics!r}')
     if not isinstance(params, Params):
         raise ValueError(f"params must be a bpm_jax.Params, got {type(params).__name__}")
     grid = make_grid(params.segments, steps_per_unit, ncp_sweeps, ncp_polish, params.has_tilt_limit)
@@ -163,7 +193,26 @@ def simulate(
     dtype = jnp.result_type(params.eta_pi, params.rss_position, float)
     init = _check_inputs(rss, initial_inclination, initial_bit_inclination, dtype)
     chunk = _chunk_size(checkpoint, N)
-    return _simulate(params, rss, init, grid, N, dtype, chunk, check_smoothing(contact_smoothing))
+    _check_walls(params, clearance_profile, contact_smoothing)
+    return _simulate(params, rss, init, grid, N, dtype, chunk, check_smoothing(contact_smoothing), clearance_profile)
+
+
+def _check_walls(params, profile, smoothing):
+    """Clearance-profile and elliptical-wall options that cannot work together."""
+    if profile is not None:
+        from ._profile import ClearanceProfile
+
+        if not isinstance(profile, ClearanceProfile):
+            raise ValueError(f"clearance_profile must be a bpm_jax.ClearanceProfile, got {type(profile).__name__}")
+        m = params.n_nonideal
+        if m == 0:
+            raise ValueError("clearance_profile given, but the BHA has no non-ideal stabilizer")
+        if profile.num_columns not in (1, m):
+            raise ValueError(f"clearance_profile has {profile.num_columns} stabilizer columns; "
+                             f"the BHA has n - 1 = {m} non-ideal stabilizers (give 1 or {m})")
+    if smoothing is not None and (profile is not None or params.has_ellipse):
+        raise ValueError("contact_smoothing is available for circular clearances only "
+                         "(not with clearance_minor or clearance_profile)")
 
 
 def _chunk_size(checkpoint, N: int) -> int | None:
@@ -200,12 +249,12 @@ def _scan_steps(body, state, forces, chunk):
 
 
 @functools.partial(jax.jit, static_argnums=(3, 4, 5, 6))
-def _simulate(params, rss, init, grid, N, dtype, chunk=None, smoothing=None):
+def _simulate(params, rss, init, grid, N, dtype, chunk=None, smoothing=None, profile=None):
     remat = chunk is not None  # a checkpointed rollout stores only each step's inputs
     forces = per_step_forces(rss, N, grid.h, dtype)
     state = init_state(params, grid.steps_per_unit, init[0], init[1],
                        ncp_sweeps=grid.ncp_sweeps, ncp_polish=grid.ncp_polish, dtype=dtype, gauge=grid.gauge)
-    model = _model(params, grid, dtype, smoothing)
+    model = _model(params, grid, dtype, smoothing, profile)
 
     def body(st, f):
         return _step(params, model, st, f, remat)

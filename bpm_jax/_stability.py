@@ -56,6 +56,11 @@ def contact_tangent(params: Params, rss_force, inclination=0.0):
     C = jnp.asarray(contact_compliance(params.segments))
     R = params.clearances()
     q_ss = ss.stabilizer_offset - jnp.einsum("ij,jp->ip", C, ss.contact_force)
+    if params.has_ellipse:  # the wall's local curvature replaces 1/R̃*
+        from ._ellipse import solve_contact_ellipse
+
+        axes, angle = params.walls()
+        return jax.jacfwd(lambda q: solve_contact_ellipse(q, C, axes, angle, ss.contact_force))(q_ss)
     return jax.jacfwd(lambda q: solve_contact(q, C, R, ss.contact_force))(q_ss)
 
 

@@ -58,7 +58,9 @@ from ._bha import bha_statics, contact_compliance
 from ._bit import bit_rate, hole_direction
 from ._contact import CONTACT_NAME, check_smoothing, contact_residual, isotropic_compliance, solve_contact
 from ._delay import constant_history, read_rows, write_row
+from ._ellipse import ellipse_contact_residual, solve_contact_ellipse
 from ._params import Params, _values
+from ._profile import stabilizer_clearances
 
 __all__ = ["State", "StepOutput", "Grid", "init_state", "step", "make_grid"]
 
@@ -222,12 +224,17 @@ class _Model(NamedTuple):
     C_stage: jax.Array  # (m, m, 2, 2)
     clearance: jax.Array  # (m,)
     smoothing: Any = None  # None (exact contact) or the soft-wall force scale μ
+    axes: Any = None  # (m, 2) elliptical semi-axes (a, b), or None for circles
+    angle: Any = None  # (m,) major-axis angles
+    profile: Any = None  # a ClearanceProfile (walls along depth), or None
 
 
-def _evaluate(params: Params, x, fc, sigma, chords0, lead_trail, rss):
+def _evaluate(params: Params, x, fc, gravity, chords0, lead_trail, rss):
     """Rates, statics and contact offsets for ``x = (θ0, y)`` at one stage.
 
     `lead_trail` is ``(n, 2)``: the partial integrals at each chord's trailing end.
+    `gravity` is the lateral gravity direction ``s`` (2,) (load −w̃ s), or the scalar
+    σ = sin⟨Θ⟩_(1) for ``s = (σ, 0)``.
     `fc` holds the stabilizer wall forces, then (when it has one more row) the bit
     gauge's reaction ``F_g``. Returns ``(rates, statics, Θ0, chords, offsets)`` with
     `offsets` the stabilizer offsets δ followed by the bit tilt ψ when the gauge is
@@ -240,7 +247,10 @@ def _evaluate(params: Params, x, fc, sigma, chords0, lead_trail, rss):
     lead = jnp.concatenate([y[None, :], lead_trail[:-1]], axis=0)
     chords = chords0 + (lead - lead_trail) / seg[:, None]
     g = chords - theta[None, :]
-    load = jnp.stack([-params.weight * sigma, jnp.zeros_like(sigma)])
+    gravity = jnp.asarray(gravity)
+    if gravity.ndim == 0:  # the angle formulation's σ = sin⟨Θ⟩_(1) (plane 2 = high side)
+        gravity = jnp.stack([gravity, jnp.zeros_like(gravity)])
+    load = -params.weight * gravity
     resp = bha_statics(params.segments, g, rss, params.rss_position, load, fc[:m])
     dtheta = bit_rate(resp.bit_moment, params.eta_pi, params.epsilon, params.flip)
     offsets = resp.deflection
@@ -261,9 +271,8 @@ def gauge_radius(tilt_limit, dtype=None):
     return jnp.where(jnp.isinf(t), jnp.asarray(1e6, t.dtype), t)
 
 
-def _model(params: Params, grid: Grid, dtype, smoothing=None) -> _Model:
+def _model(params: Params, grid: Grid, dtype, smoothing=None, profile=None) -> _Model:
     n = params.n_stabilizers
-    m = n - 1
     mt = grid.n_contacts
     z4 = jnp.zeros((4,), dtype)
     zf = jnp.zeros((mt, 2), dtype)
@@ -297,7 +306,47 @@ def _model(params: Params, grid: Grid, dtype, smoothing=None) -> _Model:
     C_stage = C_static + hg * jnp.einsum("ial,ljb->ijab", QMinv, B)
     if smoothing is not None:
         smoothing = jnp.asarray(smoothing, dtype=dtype)
-    return _Model(A, B, a_sigma, Q, q_sigma, Minv, QMinv, C_static, C_stage, clearance, smoothing)
+    axes = angle = None
+    if params.has_ellipse and profile is None:
+        axes, angle = params.walls()
+        axes, angle = _with_gauge_row(grid, axes.astype(dtype), angle.astype(dtype), clearance)
+    return _Model(A, B, a_sigma, Q, q_sigma, Minv, QMinv, C_static, C_stage, clearance, smoothing, axes, angle,
+                  profile)
+
+
+def _with_gauge_row(grid: Grid, axes, angle, clearance):
+    """Append the bit gauge's disc (a circle of radius ψ*) to elliptical walls."""
+    if not grid.gauge:
+        return axes, angle
+    r = clearance[-1]
+    return (jnp.concatenate([axes, jnp.stack([r, r])[None, :]], axis=0),
+            jnp.concatenate([angle, jnp.zeros((1,), angle.dtype)]))
+
+
+def _walls(grid: Grid, model: _Model, xi):
+    """The contact walls with the bit at depth `xi`: ``(R, None, None)`` for fixed
+    circles, else ``(None, axes, angle)`` (elliptical, or from the clearance profile
+    at each stabilizer's own depth ξ − s̃_k)."""
+    if model.profile is None:
+        return model.clearance, model.axes, model.angle
+    pos = np.cumsum(grid.segments)[:-1]
+    axes, angle = stabilizer_clearances(model.profile, xi, pos.astype(model.clearance.dtype))
+    axes, angle = axes.astype(model.clearance.dtype), angle.astype(model.clearance.dtype)
+    return (None,) + _with_gauge_row(grid, axes, angle, model.clearance)
+
+
+def _solve_walls(q, C, walls, F, grid: Grid, mu):
+    R, axes, angle = walls
+    if axes is None:
+        return solve_contact(q, C, R, F, sweeps=grid.ncp_sweeps, polish=grid.ncp_polish, smoothing=mu)
+    return solve_contact_ellipse(q, C, axes, angle, F, sweeps=grid.ncp_sweeps, polish=grid.ncp_polish)
+
+
+def _residual_walls(q, C, walls, F, mu):
+    R, axes, angle = walls
+    if axes is None:
+        return jnp.max(contact_residual(q, C, R, F, mu), initial=0.0)
+    return jnp.max(ellipse_contact_residual(q, C, axes, angle, F), initial=0.0)
 
 
 def _kahan_add(total, comp, inc):
@@ -317,8 +366,9 @@ def _step(params: Params, model: _Model, state: State, rss, remat: bool = False)
         # keep the contact solutions (a few numbers) rather than re-running the solver
         policy = jax.checkpoint_policies.save_only_these_names(CONTACT_NAME)
         core = jax.checkpoint(_step_core, prevent_cse=False, static_argnums=(0,), policy=policy)
+    xi0 = state.index.astype(state.bit_direction.dtype) * state.grid.h
     bit, chords, F, comp, partial, out = core(state.grid, params, model, state.bit_direction, state.chords,
-                                              state.contact_force, state.compensation, rows, rss)
+                                              state.contact_force, state.compensation, rows, rss, xi0)
     new = dataclasses.replace(
         state,
         index=state.index + 1,
@@ -331,21 +381,52 @@ def _step(params: Params, model: _Model, state: State, rss, remat: bool = False)
     return new, out
 
 
-def _step_core(grid: Grid, params: Params, model: _Model, bit_direction, chords0, contact_force,
-               compensation, rows, rss):
+def _rot90(v):
+    """``J v`` for lateral 2-vectors (rotation by +90°)."""
+    return jnp.stack([-v[..., 1], v[..., 0]], axis=-1)
+
+
+def _gravity_response(model: _Model, s):
+    """Rates (4,) and contact offsets (m, 2) of the lateral gravity direction ``s``
+    (2,) (load −w̃ s). `_model` has the response to ``s = (σ, 0)``; by isotropy the
+    plane-3 part is the same response turned by 90°."""
+    a = model.a_sigma.reshape(2, 2)
+    rates = s[0] * a + s[1] * _rot90(a)
+    return rates.reshape(4), s[0] * model.q_sigma + s[1] * _rot90(model.q_sigma)
+
+
+def _angle_gravity(chord1):
+    """Lateral gravity direction in the angle formulation: ``(sin⟨Θ⟩_(1),2, 0)``
+    (plane 2 is the high side)."""
+    return jnp.stack([jnp.sin(chord1[0]), jnp.zeros_like(chord1[0])])
+
+
+def _lateral_stages(grid: Grid, params: Params, model: _Model, theta, chords0, contact_force, rows, rss, xi0,
+                    gravity):
+    """The ESDIRK3 stages of one step in lateral coordinates, shared by the angle
+    formulation (`_step_core`) and the exact kinematics (`bpm_jax._exact`).
+
+    `theta` (2,) bit direction, `chords0` (n, 2) chord means and `rows` (n, 3, 2)
+    the delayed partial integrals, all in the step's lateral frame; `gravity` maps
+    chord 1's lateral direction to the lateral gravity direction ``s`` (load −w̃ s),
+    predicted by an Euler step of y in each stage and corrected once. Returns the
+    stage increments ``d = x − x1`` and rates, the last contact force, the largest
+    KKT residual and the `StepOutput` of the grid point.
+    """
     h = grid.h
     hg = h * rk.GAMMA
-    dtype = bit_direction.dtype
+    dtype = theta.dtype
     rss = jnp.asarray(rss, dtype=dtype)
-    sweeps, polish = grid.ncp_sweeps, grid.ncp_polish
-    R = model.clearance
+    seg = np.asarray(params.segments)
     zero_c = jnp.zeros_like(chords0)
     zf = jnp.zeros_like(contact_force)
+    zx = jnp.zeros((4,), dtype)
+    z2 = jnp.zeros((2,), dtype)
 
-    def offsets(trail, sigma):
-        zx = jnp.zeros((4,), dtype)
-        e, _, _, _, off = _evaluate(params, zx, zf, jnp.zeros((), dtype), chords0, trail, rss)
-        return e + model.a_sigma * sigma, off + model.q_sigma * sigma
+    def offsets(trail, g):
+        e, _, _, _, off = _evaluate(params, zx, zf, z2, chords0, trail, rss)
+        ge, gq = _gravity_response(model, g)
+        return e + ge, off + gq
 
     def mv(Mx, v):
         return jnp.einsum("kl,l->k", Mx, v)
@@ -354,19 +435,20 @@ def _step_core(grid: Grid, params: Params, model: _Model, bit_direction, chords0
         return jnp.einsum("kjb,jb->k", model.B, fc)
 
     # -- stage 1 (explicit): the state at ξ_n -------------------------------------------
-    x1 = jnp.concatenate([bit_direction, jnp.zeros((2,), dtype)])
-    sigma1 = jnp.sin(chords0[0, 0])
-    e1, q01 = offsets(zero_c, sigma1)
+    x1 = jnp.concatenate([theta, z2])
+    g1 = gravity(chords0[0])
+    e1, q01 = offsets(zero_c, g1)
     q1 = jnp.einsum("iak,k->ia", model.Q, x1) + q01
     mu = model.smoothing
-    F1 = solve_contact(q1, model.C_static, R, contact_force, sweeps=sweeps, polish=polish, smoothing=mu)
-    res = jnp.max(contact_residual(q1, model.C_static, R, F1, mu), initial=0.0)
+    walls = _walls(grid, model, xi0)
+    F1 = _solve_walls(q1, model.C_static, walls, contact_force, grid, mu)
+    res = _residual_walls(q1, model.C_static, walls, F1, mu)
     k1 = e1 + mv(model.A, x1) + force_rates(F1)
     # full statics at the grid point, for the outputs only (dropped by XLA when unused)
-    _, resp1, Theta0, _, _ = _evaluate(params, x1, F1, sigma1, chords0, zero_c, rss)
+    _, resp1, Theta0, _, _ = _evaluate(params, x1, F1, g1, chords0, zero_c, rss)
     m = params.n_nonideal
-    gauge = -F1[m] if grid.gauge else jnp.zeros((2,), dtype)
-    out = StepOutput(Theta0, bit_direction, chords0, F1[:m], resp1.deflection, resp1.bit_force,
+    gauge = -F1[m] if grid.gauge else z2
+    out = StepOutput(Theta0, theta, chords0, F1[:m], resp1.deflection, resp1.bit_force,
                      resp1.bit_moment, resp1.ideal_force, res, gauge)
 
     # Stages are solved for the increments d = x − x1 (small numbers, so float32 keeps
@@ -377,21 +459,28 @@ def _step_core(grid: Grid, params: Params, model: _Model, bit_direction, chords0
     F = F1
     for i in (1, 2, 3):
         trail = rows[:, i - 1, :]
+        walls = _walls(grid, model, xi0 + rk.C[i] * h)
         w = h * sum(rk.A[i, j] * ks[j] for j in range(i))
-        # predict the gravity factor with an Euler step of y, then correct once
+        # predict the gravity direction with an Euler step of y, then correct once
         y_pred = rk.C[i] * h * k1[2:]
-        sigma = jnp.sin(chords0[0, 0] + y_pred[0] - trail[0, 0])
+        g = gravity(chords0[0] + (y_pred - trail[0]) / seg[0])
         for _ in range(2):
-            e, q0 = offsets(trail, sigma)
+            e, q0 = offsets(trail, g)
             rhs = w + hg * (Ax1 + e)
             qh = q1 - q01 + q0 + jnp.einsum("iak,k->ia", model.QMinv, rhs)
-            F = solve_contact(qh, model.C_stage, R, F, sweeps=sweeps, polish=polish, smoothing=mu)
+            F = _solve_walls(qh, model.C_stage, walls, F, grid, mu)
             d = mv(model.Minv, rhs + hg * force_rates(F))
-            sigma = jnp.sin(chords0[0, 0] + d[2] - trail[0, 0])
-        res = jnp.maximum(res, jnp.max(contact_residual(qh, model.C_stage, R, F, mu), initial=0.0))
+            g = gravity(chords0[0] + (d[2:] - trail[0]) / seg[0])
+        res = jnp.maximum(res, _residual_walls(qh, model.C_stage, walls, F, mu))
         ks.append(e + Ax1 + mv(model.A, d) + force_rates(F))
         ds.append(d)
+    return ds, ks, F, res, out._replace(ncp_residual=res)
 
+
+def _step_core(grid: Grid, params: Params, model: _Model, bit_direction, chords0, contact_force,
+               compensation, rows, rss, xi0):
+    ds, _, F, _, out = _lateral_stages(grid, params, model, bit_direction, chords0, contact_force, rows, rss,
+                                       xi0, _angle_gravity)
     d_end = ds[-1]  # stiffly accurate: the last stage is the step result
     y_end = d_end[2:]
     partial = jnp.stack([ds[1][2:], ds[2][2:], y_end])  # (3, 2) at c = c2, c3, 1

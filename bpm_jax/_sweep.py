@@ -29,7 +29,10 @@ __all__ = ["sweep", "SweepResult", "STATUS"]
 #: Status codes of `SweepResult.status`, by index.
 STATUS = ("settled", "decaying", "bounded", "growing", "blew_up")
 
-_LEAVES = ("rss_position", "eta_pi", "epsilon", "walk", "flip", "weight", "clearance", "tilt_limit")
+_LEAVES = ("rss_position", "eta_pi", "epsilon", "walk", "flip", "weight", "clearance", "tilt_limit",
+           "clearance_minor", "clearance_angle")
+#: Leaves with one value per non-ideal stabilizer.
+_PER_STAB = ("clearance", "clearance_minor", "clearance_angle")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -125,10 +128,10 @@ def _cases_from_params(params: Params):
     shapes, vals = [], {}
     for name in _LEAVES:
         v = _leaf_values(params, name)
-        if v is None:  # tilt_limit=None: no saturation
+        if v is None:  # tilt_limit=None: no saturation; no clearance_minor: circles
             vals[name] = None
             continue
-        if name == "clearance":
+        if name in _PER_STAB:
             if m == 0:
                 vals[name] = None
                 continue
@@ -154,14 +157,14 @@ def _cases_from_grid(params: Params, grid: Mapping[str, Any]):
     for name, values in grid.items():
         if name not in _LEAVES:
             raise ValueError(f"grid key {name!r} is not a Params leaf; choose from {_LEAVES}")
-        if name == "clearance" and m == 0:
-            raise ValueError("grid over clearance, but the BHA has no non-ideal stabilizer")
+        if name in _PER_STAB and m == 0:
+            raise ValueError(f"grid over {name}, but the BHA has no non-ideal stabilizer")
         v = np.asarray(values, dtype=float)
-        if name == "clearance" and v.ndim == 2:
+        if name in _PER_STAB and v.ndim == 2:
             if v.shape[1] != m:
-                raise ValueError(f"grid clearance rows must have n - 1 = {m} values, got shape {v.shape}")
+                raise ValueError(f"grid {name} rows must have n - 1 = {m} values, got shape {v.shape}")
         elif v.ndim != 1:
-            raise ValueError(f"grid[{name!r}] must be 1-D (clearance: 1-D or (K, n-1)), got shape {v.shape}")
+            raise ValueError(f"grid[{name!r}] must be 1-D ({name}: 1-D or (K, n-1)), got shape {v.shape}")
         if v.shape[0] < 1:
             raise ValueError(f"grid[{name!r}] is empty")
         axes.append((name, v))
@@ -172,7 +175,7 @@ def _cases_from_grid(params: Params, grid: Mapping[str, Any]):
     idx = np.meshgrid(*[np.arange(s) for s in shape], indexing="ij")
     vals = dict(base)
     for (name, v), ix in zip(axes, idx):
-        if name == "clearance" and v.ndim == 1:
+        if name in _PER_STAB and v.ndim == 1:
             v = np.repeat(v[:, None], m, axis=1)
         vals[name] = v[ix]
     return vals, shape
@@ -196,8 +199,14 @@ def _cases(params, grid):
     m = params[0].n_nonideal
     vals = {}
     for name in _LEAVES:
-        if name == "clearance" and m == 0:
+        if name in _PER_STAB and m == 0:
             vals[name] = None
+        elif name in ("clearance_minor", "clearance_angle"):
+            # circles join ellipses as b = a, angle 0
+            t = [v[name] for v, _ in per]
+            fill = [v["clearance"] if name == "clearance_minor" else np.zeros(m) for v, _ in per]
+            vals[name] = None if all(x is None for x in t) else np.stack(
+                [np.broadcast_to(f if x is None else x, (m,)) for x, f in zip(t, fill)])
         elif name == "tilt_limit":
             # cases without a tilt limit join those with one as ψ* = ∞ (never saturates)
             t = [v[name] for v, _ in per]
@@ -214,7 +223,7 @@ def _flat(vals, shape, m):
     for name, v in vals.items():
         if v is None:
             continue
-        tail = (m,) if name == "clearance" else ()
+        tail = (m,) if name in _PER_STAB else ()
         out[name] = np.ascontiguousarray(np.broadcast_to(v, shape + tail).reshape((B,) + tail))
     return out, B
 

@@ -1,0 +1,139 @@
+"""Elliptical clearances and clearance profiles inside the simulator.
+
+The solver itself is checked against brute force in test_ellipse.py and the profile
+lookups against numpy.interp in test_profile.py; here the references are the
+circular model (a = b), the free offsets of the steady state (which side of the
+ellipse they reach), a run without the profile change (bit-identical up to the
+moment the stabilizer reaches it), and central finite differences.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import bpm_jax as bpm
+
+THREE = dict(segments=(1.0, 1.0, 1.0), eta_pi=0.3, walk=0.1, flip=0.05, weight=0.01)
+RSS = bpm.rss_step(2.0, (0.02, 0.005))
+
+
+def test_circle_as_ellipse_or_profile_reproduces_the_circular_model():
+    p = bpm.Params(clearance=(0.01, 0.008), **THREE)
+    ref = bpm.simulate(p, RSS, 20.0, 50)
+    assert np.max(np.abs(np.asarray(ref.contact_force))) > 0
+    runs = [
+        bpm.simulate(p.replace(clearance_minor=(0.01, 0.008), clearance_angle=(0.4, -1.0)), RSS, 20.0, 50),
+        bpm.simulate(p, RSS, 20.0, 50, clearance_profile=bpm.ClearanceProfile.constant(jnp.array([0.01, 0.008]))),
+    ]
+    for r in runs:
+        for name in ("hole_direction", "bit_direction", "contact_force", "stabilizer_offset"):
+            np.testing.assert_allclose(getattr(r, name), getattr(ref, name), atol=1e-13, rtol=0)
+        assert float(r.ncp_residual.max()) < 1e-12
+    # with the bit gauge row as well
+    pg = p.replace(tilt_limit=0.02)
+    a = bpm.simulate(pg, RSS, 20.0, 50)
+    b = bpm.simulate(pg.replace(clearance_minor=(0.01, 0.008)), RSS, 20.0, 50)
+    assert np.max(np.abs(np.asarray(a.gauge_force))) > 0
+    np.testing.assert_allclose(b.hole_direction, a.hole_direction, atol=1e-12)
+    # one step releasing the gauge leaves the elliptical solver's polish at a residual of
+    # ~6e-9 rad (the circular solver converges there), which the trajectory reports
+    np.testing.assert_allclose(b.gauge_force, a.gauge_force, atol=1e-7)
+    assert float(b.ncp_residual.max()) < 1e-8
+
+
+def test_stabilizer_in_an_ellipse_touches_first_along_the_short_axis():
+    # free (no wall) steady offset of the stabilizer is 0.00712 for a 0.005 push:
+    # between the semi-axes b = 0.004 and a = 0.01
+    base = dict(segments=(1.0, 1.0), eta_pi=0.3)
+    free = bpm.steady_state(bpm.Params(clearance=1.0, **base), jnp.array([0.005, 0.0])).stabilizer_offset
+    assert 0.004 < float(jnp.linalg.norm(free)) < 0.01
+    for angle in (0.0, np.pi / 2):  # major axis along plane 2, then along plane 3
+        p = bpm.Params(clearance=0.01, clearance_minor=0.004, clearance_angle=angle, **base)
+        for direction in ((1.0, 0.0), (0.0, 1.0)):
+            f = 0.005 * jnp.array(direction)
+            tr = bpm.simulate(p, f, 30.0, 50)
+            ss = bpm.steady_state(p, f)
+            along_major = np.isclose(abs(np.dot(direction, (np.cos(angle), np.sin(angle)))), 1.0)
+            force = float(jnp.linalg.norm(tr.contact_force[-1, 0]))
+            if along_major:
+                assert force == 0.0  # floats: the long axis leaves room
+            else:
+                assert force > 1e-4  # on the wall along the short axis
+                np.testing.assert_allclose(jnp.linalg.norm(tr.stabilizer_offset[-1, 0]), 0.004, rtol=1e-9)
+            np.testing.assert_allclose(ss.contact_force, tr.contact_force[-1], atol=1e-8)
+
+
+def test_clearance_step_along_depth_acts_only_once_the_stabilizer_reaches_it():
+    p = bpm.Params(clearance=(0.002, 0.002), segments=(1.0, 1.0, 1.0), eta_pi=0.3)
+    f = jnp.array([0.02, 0.0])  # presses both stabilizers on the wall
+    xi_w, L = 6.0, 12.0
+    plain = bpm.simulate(p, f, L, 50, clearance_profile=bpm.ClearanceProfile.constant(jnp.array([0.002, 0.002])))
+    assert np.all(np.linalg.norm(np.asarray(plain.contact_force[-50:]), axis=-1) > 0)
+    xi = np.asarray(plain.xi)
+    for k, s_k in ((0, 1.0), (1, 2.0)):  # washout in stabilizer k's column only
+        enl = np.zeros(2)
+        enl[k] = 0.006
+        prof = bpm.ClearanceProfile.washout(jnp.array([0.002, 0.002]), xi_w, xi_w + 3.0, jnp.asarray(enl),
+                                            spacing=0.02, length=L)
+        tr = bpm.simulate(p, f, L, 50, clearance_profile=prof)
+        before = xi < xi_w + s_k - 1e-9
+        for name in ("hole_direction", "contact_force", "bit_tilt"):
+            a, b = np.asarray(getattr(tr, name)), np.asarray(getattr(plain, name))
+            np.testing.assert_array_equal(a[before], b[before])
+            assert np.max(np.abs(a[~before] - b[~before])) > 1e-6
+        # the washed-out stabilizer's wall force changes the moment it enters the zone
+        j = int(np.argmax(~before))
+        assert not np.allclose(tr.contact_force[j, k], plain.contact_force[j, k])
+
+
+def test_profile_values_are_differentiable_and_vmappable():
+    p = bpm.Params(clearance=(0.002, 0.002), segments=(1.0, 1.0, 1.0), eta_pi=0.3)
+    f = jnp.array([0.02, 0.004])
+
+    def final(e):
+        prof = bpm.ClearanceProfile.washout(jnp.array([0.002, 0.002]), 2.0, 4.0, e, spacing=0.02, length=8.0,
+                                            kind="linear")
+        tr = bpm.simulate(p, f, 8.0, 50, clearance_profile=prof)
+        return tr.hole_inclination[-1] + 0.3 * tr.hole_azimuth_arc[-1]
+
+    e0 = 0.001  # the stabilizers stay on the enlarged wall (no switch)
+    g = jax.grad(final)(e0)
+    fd = (final(e0 + 1e-7) - final(e0 - 1e-7)) / 2e-7
+    assert g != 0
+    np.testing.assert_allclose(g, fd, rtol=1e-5)
+    es = jnp.array([0.0, 0.001, 0.003])
+    np.testing.assert_allclose(jax.vmap(final)(es), [final(e) for e in es], rtol=0, atol=1e-14)
+
+
+def test_elliptical_walls_with_exact_kinematics_and_in_a_sweep():
+    p = bpm.Params(clearance=(0.01, 0.008), clearance_minor=(0.005, 0.008), clearance_angle=(0.3, 0.0),
+                   tilt_limit=0.03, **THREE)
+    tr = bpm.simulate(p, RSS, 10.0, 50, kinematics="exact", initial_inclination=0.3)
+    ang = bpm.simulate(p, RSS, 10.0, 50, initial_inclination=0.3)
+    assert np.all(np.isfinite(np.asarray(tr.position)))
+    assert float(tr.ncp_residual.max()) < 1e-8  # (the elliptical polish stalls near 1e-9 at some switches)
+    # the two kinematics start alike (they part at second order in the angles, test_exact.py)
+    np.testing.assert_allclose(tr.hole_inclination[:50], ang.hole_inclination[:50], atol=1e-4)
+    res = bpm.sweep(p, RSS, 10.0, 50, grid={"clearance_minor": [[0.002, 0.008], [0.005, 0.008]]}, window=2.0, initial_inclination=0.3)
+    np.testing.assert_allclose(res.curvature[1], np.polyfit(
+        np.asarray(ang.xi[-101:-1]), np.asarray(ang.hole_direction[-101:-1]), 1)[0], rtol=1e-6)
+    assert res.max_contact_force[0, 0] != res.max_contact_force[1, 0]
+
+
+def test_wall_options_validation():
+    with pytest.raises(ValueError, match="must not exceed clearance"):
+        bpm.Params(clearance=0.01, clearance_minor=0.02, segments=(1.0, 1.0))
+    with pytest.raises(ValueError, match="clearance_minor"):
+        bpm.Params(clearance=0.01, clearance_minor=-0.001, segments=(1.0, 1.0))
+    with pytest.raises(ValueError, match="no non-ideal"):
+        bpm.Params(clearance=(), clearance_minor=0.001, segments=(1.0,))
+    p = bpm.Params(clearance=(0.01, 0.01), segments=(1.0, 1.0, 1.0))
+    with pytest.raises(ValueError, match="stabilizer columns"):
+        bpm.simulate(p, jnp.zeros(2), 2.0, 50, clearance_profile=bpm.ClearanceProfile.constant(jnp.ones(3) * 0.01))
+    with pytest.raises(ValueError, match="contact_smoothing"):
+        bpm.simulate(p.replace(clearance_minor=0.005), jnp.zeros(2), 2.0, 50, contact_smoothing=1e-3)
+    with pytest.raises(ValueError, match="ClearanceProfile"):
+        bpm.simulate(p, jnp.zeros(2), 2.0, 50, clearance_profile=0.01)
+    with pytest.raises(ValueError, match="kinematics"):
+        bpm.simulate(p, jnp.zeros(2), 2.0, 50, kinematics="euler")
