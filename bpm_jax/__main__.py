@@ -133,6 +133,13 @@ def _sweep(sc, out: Path, quiet: bool) -> list[Path]:
                        max_gauge_force=f"{res.max_gauge_force[ix]:.6e}")
         rows.append(row)
     written = [_write_csv(out / "sweep.csv", rows, f"bpm_jax sweep: {sc.title}; scaled units")]
+    if sorted(names) == ["eta_pi", "tilt_limit"]:  # limit cycles: the dogleg amplitude map
+        fig = plot.stability_map(res, metric="curvature_amplitude", y="tilt_limit")
+        fig.axes[0].set_title(sc.title, fontsize=9)
+        fig.tight_layout()
+        fig.savefig(out / "limit_cycle_map.png", dpi=110)
+        plt.close(fig)
+        written.append(out / "limit_cycle_map.png")
     if sorted(names) == ["clearance", "eta_pi"]:
         fig = plot.stability_map(res)
         fig.axes[0].set_title(sc.title, fontsize=9)

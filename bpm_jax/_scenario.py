@@ -12,7 +12,9 @@ grid (``[sweep]``)::
     eta_pi = 0.2
     epsilon = 0.1
     weight = 2.45e-3
-    clearance = 0.01
+    clearance = 0.01              # (major semi-axis with clearance_minor, clearance_angle)
+    tilt_limit = 0.002            # optional bit-tilt saturation ψ* [rad] (physical:
+                                  # tilt_limit_deg, or gauge_length + gauge_clearance [m])
     [rss]                         # force = [f2, f3] constant, or step_at + force,
     step_at = 1.0                 # or breaks + forces (one more force than breaks);
     force = [0.02, 0.0]           # physical: force_kn / forces_kn, breaks_m, step_at_m
@@ -50,7 +52,8 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
 
 __all__ = ["Scenario", "ScenarioError", "load_scenario"]
 
-_PARAMS = ("segments", "rss_position", "eta_pi", "epsilon", "walk", "flip", "weight", "clearance", "tilt_limit")
+_PARAMS = ("segments", "rss_position", "eta_pi", "epsilon", "walk", "flip", "weight", "clearance", "tilt_limit",
+           "clearance_minor", "clearance_angle")
 _PHYSICAL = ("segment_lengths", "stabilizer_positions", "rss_pad_distance", "flexural_stiffness", "weight_on_bit",
              "distributed_weight", "clearance", "eta", "chi", "epsilon", "interface", "walk_deg", "flip_deg",
              "rss_limit_kn", "tilt_limit_deg", "gauge_length", "gauge_clearance")
@@ -189,7 +192,7 @@ def load_scenario(path) -> Scenario:
         for k, v in scaled.items():
             if k == "segments":
                 kw[k] = tuple(_numbers(v, f"[params] {k}").ravel())
-            elif k == "clearance":
+            elif k in ("clearance", "clearance_minor", "clearance_angle"):
                 kw[k] = _numbers(v, f"[params] {k}")
             else:
                 kw[k] = _number(v, f"[params] {k}")

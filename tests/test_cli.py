@@ -98,3 +98,24 @@ def test_bad_physical_scenarios_and_cli_exit_code(tmp_path, capsys):
     r.write_text(r.read_text() + "\n[params]\nsegments = [1.0, 1.0]\n")
     with pytest.raises(ScenarioError, match="exactly one of"):
         load_scenario(r)
+
+
+def test_spiraling_scenario_run_and_limit_cycle_sweep(tmp_path):
+    sc = load_scenario(SCEN / "spiraling.toml")
+    assert float(sc.params.tilt_limit) == 0.002 and sc.params.has_tilt_limit
+    p = _edit(tmp_path, "spiraling.toml", "length = 100.0", "length = 20.0")
+    p.write_text(p.read_text().replace("num = 9", "num = 2").replace("[0.001, 0.002, 0.004]", "[0.002, 0.004]")
+                 .replace("length = 120.0", "length = 40.0").replace("window = 30.0", "window = 10.0"))
+    assert main(["run", str(p), "--out", str(tmp_path / "r"), "--quiet"]) == 0
+    assert main(["sweep", str(p), "--out", str(tmp_path / "s"), "--quiet"]) == 0
+    rows = _rows(tmp_path / "s" / "sweep.csv")
+    assert len(rows) == 4 and {"pitch", "curvature_amplitude", "circularity", "saturated_fraction"} <= set(rows[0])
+    assert (tmp_path / "s" / "limit_cycle_map.png").exists()
+    # elliptical clearances and a tilt limit in [params] parse like the other leaves
+    q = _edit(tmp_path, "benchmark_step.toml", "clearance = 0.01\n",
+              "clearance = 0.01\nclearance_minor = 0.005\nclearance_angle = 0.3\ntilt_limit = 0.05\n")
+    s2 = load_scenario(q)
+    assert s2.params.has_ellipse and float(s2.params.clearance_minor) == 0.005
+    bad = _edit(tmp_path, "benchmark_step.toml", "clearance = 0.01\n", "clearance = 0.01\nclearance_minor = 0.02\n")
+    with pytest.raises(ScenarioError, match="clearance_minor"):
+        load_scenario(bad)
