@@ -280,7 +280,8 @@ def well_path(traj, scales=None, *, azimuth0_deg=0.0, start=(0.0, 0.0, 0.0)) -> 
 
     **Arguments:**
 
-    - `traj`: a `Trajectory` from `simulate`.
+    - `traj`: a `Trajectory` from `simulate`, or an `ExactTrajectory`
+      (``kinematics="exact"``), whose exact integrated position is returned.
     - `scales`: optional `Scales`; with it lengths are in metres, else in ℓ1.
     - `azimuth0_deg`: azimuth of plane 2 (the model's reference azimuth), degrees.
     - `start`: (north, east, TVD) of the hole at ξ = 0, in the output unit.
@@ -288,6 +289,13 @@ def well_path(traj, scales=None, *, azimuth0_deg=0.0, start=(0.0, 0.0, 0.0)) -> 
     **Returns:** a `WellPath`. Jittable and differentiable.
     """
     unit = 1.0 if scales is None else scales.length
+    if hasattr(traj, "position"):  # an ExactTrajectory carries its exact path
+        if float(azimuth0_deg) != 0.0:
+            raise ValueError("an exact-kinematics trajectory has true azimuths: set initial_azimuth when "
+                             "simulating instead of azimuth0_deg here")
+        wp = traj.well_path(_float(unit))
+        r0 = _float(start)
+        return wp._replace(north=wp.north + r0[0], east=wp.east + r0[1], tvd=wp.tvd + r0[2])
     return _well_path(_float(traj.xi), traj.hole_direction, traj.rss_force, _float(unit),
                       _float(azimuth0_deg), _float(start))
 

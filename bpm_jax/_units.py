@@ -438,6 +438,9 @@ def to_field(traj, scales: Scales, azimuth0_deg=0.0, course_length=COURSE_LENGTH
     rate uses the unwrapped azimuth and is ill-conditioned in near-vertical hole.
     Jittable and differentiable.
     """
+    if hasattr(traj, "position"):
+        raise ValueError("to_field takes an angle-formulation Trajectory; for kinematics=\"exact\" use "
+                         "traj.well_path(scales.length) and its inclination/azimuth fields (radians)")
     return _to_field(traj, scales, _float(azimuth0_deg), _float(course_length))
 
 

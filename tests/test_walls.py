@@ -112,6 +112,11 @@ def test_elliptical_walls_with_exact_kinematics_and_in_a_sweep():
     tr = bpm.simulate(p, RSS, 10.0, 50, kinematics="exact", initial_inclination=0.3)
     ang = bpm.simulate(p, RSS, 10.0, 50, initial_inclination=0.3)
     assert np.all(np.isfinite(np.asarray(tr.position)))
+    sc = bpm.Scales.from_stiffness(3.66, 7.2e6)
+    wp = bpm.well_path(tr, sc)  # the exact path itself, in metres
+    np.testing.assert_allclose(np.stack([wp.north, wp.east, wp.tvd], -1), np.asarray(tr.position) * 3.66, rtol=1e-6)
+    with pytest.raises(ValueError, match="to_field"):
+        bpm.to_field(tr, sc)
     assert float(tr.ncp_residual.max()) < 1e-8  # (the elliptical polish stalls near 1e-9 at some switches)
     # the two kinematics start alike (they part at second order in the angles, test_exact.py)
     np.testing.assert_allclose(tr.hole_inclination[:50], ang.hole_inclination[:50], atol=1e-4)
