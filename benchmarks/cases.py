@@ -394,6 +394,38 @@ def two_nonideal(ctx: Context):
 
 
 # ---------------------------------------------------------------------------------------
+@case("extensions")
+def extensions(ctx: Context):
+    """Cost of the options beyond model D, side by side with model D on the same run
+    (the benchmark BHA, ξ = 100): bit-tilt saturation (one more contact row),
+    elliptical clearance, a clearance profile along depth, exact 3D kinematics, and the
+    two-non-ideal BHA for scale. Ratio = time / model D's time."""
+    L = 4.0 if ctx.quick else 100.0
+    p0, rss = BENCHMARK.params(), BENCHMARK.rss()
+    R = float(BENCHMARK.clearance)
+    n = int(round(L * SPU))
+    prof = bpm.ClearanceProfile.washout(R, 0.5 * L, 0.75 * L, 0.5 * R, spacing=0.1, length=L)
+    variants = [
+        ("model D (tilt_limit=None)", lambda e: bpm.simulate(p0.replace(eta_pi=e), rss, L, SPU)),
+        ("tilt_limit = 0.05 rad", lambda e: bpm.simulate(p0.replace(eta_pi=e, tilt_limit=0.05), rss, L, SPU)),
+        ("ellipse b = a/2", lambda e: bpm.simulate(p0.replace(eta_pi=e, clearance_minor=0.5 * R), rss, L, SPU)),
+        ("washout profile", lambda e: bpm.simulate(p0.replace(eta_pi=e), rss, L, SPU, clearance_profile=prof)),
+        ('kinematics="exact"', lambda e: bpm.simulate(p0.replace(eta_pi=e), rss, L, SPU, kinematics="exact")),
+    ]
+    base = None
+    for name, sim in variants:
+        def f(e, sim=sim):
+            tr = sim(e)
+            return tr.hole_inclination, jnp.max(tr.ncp_residual)
+
+        t = time_jax(f, jnp.asarray(BENCHMARK.eta_pi, ctx.dtype), min_total=ctx.min_total)
+        base = base or t["seconds"]
+        ctx.row(f"options beyond model D, ξ = {L:g}", name, f"spu={SPU}", seconds=t["seconds"],
+                compile_s=t["compile_s"], throughput=n / t["seconds"], unit="steps/s", repeats=t["repeats"],
+                ratio=t["seconds"] / base, note=f"max NCP residual {float(t['value'][1]):.1e}")
+
+
+# ---------------------------------------------------------------------------------------
 def sweep_grid(B, dtype):
     """B cases: ηΠ ∈ [0.2, 0.8] and R̃* ∈ [5e-3, 2e-2], a deterministic 2D spread."""
     i = np.arange(B)
@@ -691,6 +723,6 @@ def critical_eta_pi(ctx: Context):
         ctx.target("critical_eta_pi < 50 ms per case (batched)", per, 50, "ms/case", "<=")
 
 
-ORDER = ("equality", "work_precision", "single", "two_nonideal", "batched", "jitcdde_sweep", "gradient", "compile", "buffer",
+ORDER = ("equality", "work_precision", "single", "two_nonideal", "extensions", "batched", "jitcdde_sweep", "gradient", "compile", "buffer",
          "stability_map", "critical_eta_pi")
 FLOAT32_CASES = ("work_precision", "single", "two_nonideal", "batched", "gradient")

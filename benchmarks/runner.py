@@ -31,7 +31,7 @@ def parse(argv=None):
     ap.add_argument("--quick", action="store_true", help="tiny sizes (seconds; the smoke test runs this)")
     ap.add_argument("--out", default=str(HERE), help="output folder (default: benchmarks/)")
     ap.add_argument("--only", default="", help="comma-separated cases (default: all): "
-                    "equality,work_precision,single,two_nonideal,batched,jitcdde_sweep,gradient,compile,buffer,"
+                    "equality,work_precision,single,two_nonideal,extensions,batched,jitcdde_sweep,gradient,compile,buffer,"
                     "stability_map,critical_eta_pi")
     ap.add_argument("--float32", action="store_true", help="run the bpm_jax cases in float32 only (x64 off)")
     ap.add_argument("--no-float32", action="store_true", help="skip the float32 rows of a float64 run")

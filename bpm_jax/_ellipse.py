@@ -75,7 +75,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.ad_checkpoint import checkpoint_name
 
-from ._contact import CONTACT_NAME, _solve_small, _tolerance, isotropic_compliance
+from ._contact import CONTACT_NAME, _complex_parts, _matvec, _safe_norm, _solve_small, _tolerance, isotropic_compliance
 
 __all__ = [
     "project_ellipse",
@@ -91,19 +91,6 @@ _MIN_RATIO = 1e-6
 _MIN_RATIO_32 = 1e-3
 #: Safeguarded Newton steps for the single-block multiplier.
 _ROOT_ITERS = 16
-
-
-def _safe_norm(v):
-    sq = jnp.sum(v * v, axis=-1)
-    pos = sq > 0
-    return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
-
-
-def _complex_parts(block):
-    # block acts as alpha + beta J (J = rotation by +90°)
-    alpha = 0.5 * (block[..., 0, 0] + block[..., 1, 1])
-    beta = 0.5 * (block[..., 1, 0] - block[..., 0, 1])
-    return alpha, beta
 
 
 def _clamped_axes(a, b):
@@ -235,10 +222,6 @@ def ellipse_support(F, axes, angle):
     F = jnp.asarray(F)
     v, _ = _support(F, jnp.asarray(axes, F.dtype), jnp.asarray(angle, F.dtype))
     return v, jnp.sum(v * F, axis=-1)
-
-
-def _matvec(Cb, F):
-    return jnp.einsum("ijab,jb->ia", Cb, F)
 
 
 def ellipse_contact_residual(q, compliance, axes, angle, F):

@@ -38,10 +38,11 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._params import _float as _float_any
+from ._params import _values as _concrete
 from ._params import register_validated_pytree
 
 __all__ = ["ClearanceProfile", "stabilizer_clearances"]
@@ -52,23 +53,7 @@ _KINDS = ("linear", "step")
 def _float(x):
     if isinstance(x, (bool, np.bool_)):
         raise ValueError("boolean given where a number was expected")
-    if isinstance(x, jax.core.Tracer):
-        return x
-    if isinstance(x, (int, float, list, tuple, np.ndarray, np.generic)):
-        return jnp.asarray(x, dtype=jnp.result_type(float))
-    x = jnp.asarray(x)
-    if not jnp.issubdtype(x.dtype, jnp.floating):
-        x = x.astype(jnp.result_type(float))
-    return x
-
-
-def _concrete(x) -> np.ndarray | None:
-    if isinstance(x, jax.core.Tracer):
-        return None
-    try:
-        return np.asarray(x, dtype=float)
-    except (TypeError, ValueError):
-        return None
+    return _float_any(x)
 
 
 def _as_samples(name, x):

@@ -49,19 +49,14 @@ def contact_tangent(params: Params, rss_force, inclination=0.0):
     that the constant `rss_force` leads to, from the contact solve's implicit JVP: on
     the wall it holds the stabilizer radially and lets it slide with the wall
     curvature's tangential stiffness; a floating stabilizer has zero tangent."""
-    from ._contact import solve_contact
     from ._steady import steady_state
+    from ._step import _solve_walls, param_walls
 
     ss = steady_state(params, rss_force, inclination)
     C = jnp.asarray(contact_compliance(params.segments))
-    R = params.clearances()
+    walls = param_walls(params, C.dtype)  # (an ellipse: its local curvature replaces 1/R̃*)
     q_ss = ss.stabilizer_offset - jnp.einsum("ij,jp->ip", C, ss.contact_force)
-    if params.has_ellipse:  # the wall's local curvature replaces 1/R̃*
-        from ._ellipse import solve_contact_ellipse
-
-        axes, angle = params.walls()
-        return jax.jacfwd(lambda q: solve_contact_ellipse(q, C, axes, angle, ss.contact_force))(q_ss)
-    return jax.jacfwd(lambda q: solve_contact(q, C, R, ss.contact_force))(q_ss)
+    return jax.jacfwd(lambda q: _solve_walls(q, C, walls, ss.contact_force, 2, 10))(q_ss)
 
 
 def _segment_values(params, segments, contact):

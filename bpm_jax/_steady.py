@@ -27,10 +27,9 @@ import numpy as np
 from ._bha import bha_statics, contact_compliance
 from ._bit import bit_rate, hole_direction
 from ._bit import rotate
-from ._contact import contact_residual, isotropic_compliance, single_contact, solve_contact
-from ._ellipse import ellipse_contact_residual, solve_contact_ellipse
+from ._contact import isotropic_compliance, single_contact
 from ._params import Params
-from ._step import gauge_radius
+from ._step import _residual_walls, _solve_walls, gauge_radius, param_walls
 
 __all__ = ["SteadyState", "steady_state"]
 
@@ -73,26 +72,20 @@ def steady_state(params: Params, rss_force, inclination=0.0, *, iterations: int 
     m = params.n_nonideal
     C = jnp.asarray(contact_compliance(params.segments), dtype=dtype)
     Cb = isotropic_compliance(C)
-    R = params.clearances().astype(dtype)
-    axes, angle = (x.astype(dtype) for x in params.walls())
+    walls = param_walls(params, dtype)
     load = jnp.stack([-params.weight * jnp.sin(jnp.asarray(inclination, dtype)), jnp.zeros((), dtype)])
 
     def solve(u, with_gauge):
         kappa, psi = u[:2], u[2:]
         g = -mids[:, None] * kappa[None, :] - psi[None, :]
         free = bha_statics(params.segments, g, f, params.rss_position, load, jnp.zeros((m, 2), dtype))
-        F = contact(free.deflection)
+        F = _solve_walls(free.deflection, C, walls, None, ncp_sweeps, ncp_polish)
         resp = bha_statics(params.segments, g, f, params.rss_position, load, F)
         # Θ0 − θ0 = −ψ and dθ0/dξ = κ
         r_rate = kappa - bit_rate(resp.bit_moment, params.eta_pi, params.epsilon, params.flip)
         Fg = gauge(resp.bit_force) if with_gauge else jnp.zeros((2,), dtype)
         r_dir = -psi - (hole_direction(jnp.zeros(2, dtype), resp.bit_force + Fg, params.eta_pi, params.walk))
         return jnp.concatenate([r_rate * params.eta_pi * params.epsilon, r_dir * params.eta_pi]), (F, free, resp, Fg)
-
-    def contact(q):
-        if params.has_ellipse:
-            return solve_contact_ellipse(q, C, axes, angle, sweeps=ncp_sweeps, polish=ncp_polish)
-        return solve_contact(q, C, R, sweeps=ncp_sweeps, polish=ncp_polish)
 
     def gauge(F0):
         # the cutters carry F0 + F_g (F_g = −G) with the tilt R(ϖ)(F0 + F_g)/ηΠ on |ψ| ≤ ψ*
@@ -115,9 +108,6 @@ def steady_state(params: Params, rss_force, inclination=0.0, *, iterations: int 
         scale = jnp.where(r0 > lim, lim / jnp.where(r0 > lim, r0, 1.0), 1.0)
         u = newton(jnp.concatenate([u[:2], psi * scale]), True)
     r, (F, free, resp, Fg) = solve(u, params.has_tilt_limit)
-    if params.has_ellipse:
-        ncp = jnp.max(ellipse_contact_residual(free.deflection, Cb, axes, angle, F), initial=0.0)
-    else:
-        ncp = jnp.max(contact_residual(free.deflection, Cb, R, F), initial=0.0)
+    ncp = _residual_walls(free.deflection, Cb, walls, F)
     return SteadyState(u[:2], u[2:], F, resp.deflection, resp.bit_force, resp.bit_moment,
                        jnp.max(jnp.abs(r)), ncp, -Fg)

@@ -233,8 +233,8 @@ def _evaluate(params: Params, x, fc, gravity, chords0, lead_trail, rss):
     """Rates, statics and contact offsets for ``x = (θ0, y)`` at one stage.
 
     `lead_trail` is ``(n, 2)``: the partial integrals at each chord's trailing end.
-    `gravity` is the lateral gravity direction ``s`` (2,) (load −w̃ s), or the scalar
-    σ = sin⟨Θ⟩_(1) for ``s = (σ, 0)``.
+    `gravity` is the lateral gravity direction ``s`` (2,) (load −w̃ s; the angle
+    formulation's is ``(sin⟨Θ⟩_(1), 0)``).
     `fc` holds the stabilizer wall forces, then (when it has one more row) the bit
     gauge's reaction ``F_g``. Returns ``(rates, statics, Θ0, chords, offsets)`` with
     `offsets` the stabilizer offsets δ followed by the bit tilt ψ when the gauge is
@@ -247,9 +247,6 @@ def _evaluate(params: Params, x, fc, gravity, chords0, lead_trail, rss):
     lead = jnp.concatenate([y[None, :], lead_trail[:-1]], axis=0)
     chords = chords0 + (lead - lead_trail) / seg[:, None]
     g = chords - theta[None, :]
-    gravity = jnp.asarray(gravity)
-    if gravity.ndim == 0:  # the angle formulation's σ = sin⟨Θ⟩_(1) (plane 2 = high side)
-        gravity = jnp.stack([gravity, jnp.zeros_like(gravity)])
     load = -params.weight * gravity
     resp = bha_statics(params.segments, g, rss, params.rss_position, load, fc[:m])
     dtheta = bit_rate(resp.bit_moment, params.eta_pi, params.epsilon, params.flip)
@@ -280,11 +277,12 @@ def _model(params: Params, grid: Grid, dtype, smoothing=None, profile=None) -> _
     zc = jnp.zeros((n, 2), dtype)
     zr = jnp.zeros((2,), dtype)
 
+    # the response to gravity along plane 2, s = (σ, 0) (plane 3's follows by isotropy)
     def rates(x, fc, s):
-        return _evaluate(params, x, fc, s, zc, zc, zr)[0]
+        return _evaluate(params, x, fc, jnp.stack([s, 0.0 * s]), zc, zc, zr)[0]
 
     def defl(x, fc, s):
-        return _evaluate(params, x, fc, s, zc, zc, zr)[4]
+        return _evaluate(params, x, fc, jnp.stack([s, 0.0 * s]), zc, zc, zr)[4]
 
     A = jax.jacfwd(rates, 0)(z4, zf, zs)
     B = jax.jacfwd(rates, 1)(z4, zf, zs)
@@ -308,8 +306,8 @@ def _model(params: Params, grid: Grid, dtype, smoothing=None, profile=None) -> _
         smoothing = jnp.asarray(smoothing, dtype=dtype)
     axes = angle = None
     if params.has_ellipse and profile is None:
-        axes, angle = params.walls()
-        axes, angle = _with_gauge_row(grid, axes.astype(dtype), angle.astype(dtype), clearance)
+        _, axes, angle = param_walls(params, dtype)
+        axes, angle = _with_gauge_row(grid, axes, angle, clearance)
     return _Model(A, B, a_sigma, Q, q_sigma, Minv, QMinv, C_static, C_stage, clearance, smoothing, axes, angle,
                   profile)
 
@@ -335,14 +333,24 @@ def _walls(grid: Grid, model: _Model, xi):
     return (None,) + _with_gauge_row(grid, axes, angle, model.clearance)
 
 
-def _solve_walls(q, C, walls, F, grid: Grid, mu):
+def param_walls(params: Params, dtype):
+    """`_walls` of fixed clearances: circles ``(R, None, None)``, or ellipses
+    ``(None, axes, angle)`` when `params` has `clearance_minor` (no gauge row)."""
+    if params.has_ellipse:
+        axes, angle = params.walls()
+        return None, axes.astype(dtype), angle.astype(dtype)
+    return params.clearances().astype(dtype), None, None
+
+
+def _solve_walls(q, C, walls, F, sweeps, polish, mu=None):
+    """The contact solve for `walls` (see `_walls`)."""
     R, axes, angle = walls
     if axes is None:
-        return solve_contact(q, C, R, F, sweeps=grid.ncp_sweeps, polish=grid.ncp_polish, smoothing=mu)
-    return solve_contact_ellipse(q, C, axes, angle, F, sweeps=grid.ncp_sweeps, polish=grid.ncp_polish)
+        return solve_contact(q, C, R, F, sweeps=sweeps, polish=polish, smoothing=mu)
+    return solve_contact_ellipse(q, C, axes, angle, F, sweeps=sweeps, polish=polish)
 
 
-def _residual_walls(q, C, walls, F, mu):
+def _residual_walls(q, C, walls, F, mu=None):
     R, axes, angle = walls
     if axes is None:
         return jnp.max(contact_residual(q, C, R, F, mu), initial=0.0)
@@ -441,7 +449,7 @@ def _lateral_stages(grid: Grid, params: Params, model: _Model, theta, chords0, c
     q1 = jnp.einsum("iak,k->ia", model.Q, x1) + q01
     mu = model.smoothing
     walls = _walls(grid, model, xi0)
-    F1 = _solve_walls(q1, model.C_static, walls, contact_force, grid, mu)
+    F1 = _solve_walls(q1, model.C_static, walls, contact_force, grid.ncp_sweeps, grid.ncp_polish, mu)
     res = _residual_walls(q1, model.C_static, walls, F1, mu)
     k1 = e1 + mv(model.A, x1) + force_rates(F1)
     # full statics at the grid point, for the outputs only (dropped by XLA when unused)
@@ -468,7 +476,7 @@ def _lateral_stages(grid: Grid, params: Params, model: _Model, theta, chords0, c
             e, q0 = offsets(trail, g)
             rhs = w + hg * (Ax1 + e)
             qh = q1 - q01 + q0 + jnp.einsum("iak,k->ia", model.QMinv, rhs)
-            F = _solve_walls(qh, model.C_stage, walls, F, grid, mu)
+            F = _solve_walls(qh, model.C_stage, walls, F, grid.ncp_sweeps, grid.ncp_polish, mu)
             d = mv(model.Minv, rhs + hg * force_rates(F))
             g = gravity(chords0[0] + (d[2:] - trail[0]) / seg[0])
         res = jnp.maximum(res, _residual_walls(qh, model.C_stage, walls, F, mu))
