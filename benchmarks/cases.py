@@ -703,24 +703,30 @@ def stability_map(ctx: Context):
 # ---------------------------------------------------------------------------------------
 @case("critical_eta_pi")
 def critical_eta_pi(ctx: Context):
-    """Hopf point ηΠ* for 256 values of ε (vmap of bpm.critical_eta_pi, ideal contact)."""
-    B = 8 if ctx.quick else 256
+    """Onset ηΠ* for B values of ε (vmap of bpm.critical_eta_pi, ideal contact): the
+    default path (abscissa scan over ηΠ, narrowing, Newton, validation) and the
+    continuation path from a guess (Newton and validation only)."""
+    B = 8 if ctx.quick else 64
     p0 = BENCHMARK.params()
     eps = jnp.linspace(0.05, 0.3, B, dtype=ctx.dtype)
+    guess = jnp.asarray([0.15, 4.7], dtype=ctx.dtype)
+    paths = (("scan (default)", lambda e: bpm.critical_eta_pi(p0.replace(epsilon=e), "ideal")),
+             ("guess=(0.15, 4.7)", lambda e: bpm.critical_eta_pi(p0.replace(epsilon=e), "ideal", guess=guess)))
+    per = {}
+    for name, fn in paths:
+        def run(eps, fn=fn):
+            h = jax.vmap(fn)(eps)
+            return h.eta_pi, h.has_onset
 
-    def run(eps):
-        h = jax.vmap(lambda e: bpm.critical_eta_pi(p0.replace(epsilon=e), "ideal"))(eps)
-        return h.eta_pi, h.residual
-
-    t = time_jax(run, eps, min_total=ctx.min_total, min_repeats=3)
-    eta, res = (np.asarray(v, float) for v in t["value"])
-    ok = float(np.mean(np.isfinite(eta) & (res < 1e-8)))
-    per = t["seconds"] / B * 1e3
-    ctx.row(f"critical_eta_pi, {B} values of ε", "bpm_jax vmap", "contact='ideal'", seconds=t["seconds"],
-            compile_s=t["compile_s"], throughput=per, unit="ms per case", repeats=t["repeats"],
-            note=f"{ok:.0%} converged (residual < 1e-8)")
+        t = time_jax(run, eps, min_total=ctx.min_total, min_repeats=3)
+        eta, ok = (np.asarray(v) for v in t["value"])
+        per[name] = t["seconds"] / B * 1e3
+        ctx.row(f"critical_eta_pi, {B} values of ε", f"bpm_jax vmap, {name}", "contact='ideal'",
+                seconds=t["seconds"], compile_s=t["compile_s"], throughput=per[name], unit="ms per case",
+                repeats=t["repeats"], note=f"{float(np.mean(ok)):.0%} validated onsets")
     if not ctx.float32:
-        ctx.target("critical_eta_pi < 50 ms per case (batched)", per, 50, "ms/case", "<=")
+        ctx.target("critical_eta_pi < 50 ms per case (batched, default scan path)", per["scan (default)"], 50,
+                   "ms/case", "<=")
 
 
 ORDER = ("equality", "work_precision", "single", "two_nonideal", "extensions", "batched", "jitcdde_sweep", "gradient", "compile", "buffer",

@@ -45,7 +45,9 @@ from ._profile import stabilizer_clearances as stabilizer_clearances
 from ._rollout import DEFAULT_STEPS_PER_UNIT as DEFAULT_STEPS_PER_UNIT
 from ._rollout import Trajectory as Trajectory
 from ._rollout import simulate as simulate
+from ._stability import HOPF_STATUS as HOPF_STATUS
 from ._stability import HopfPoint as HopfPoint
+from ._stability import OnsetCurve as OnsetCurve
 from ._stability import StabilityResult as StabilityResult
 from ._stability import characteristic_matrix as characteristic_matrix
 from ._stability import contact_tangent as contact_tangent
@@ -53,6 +55,7 @@ from ._stability import critical_eta_pi as critical_eta_pi
 from ._stability import generator_matrix as generator_matrix
 from ._stability import linear_boundaries as linear_boundaries
 from ._stability import linear_stability as linear_stability
+from ._stability import onset_curve as onset_curve
 from ._stability import StabilityBoundary as StabilityBoundary
 from ._stability import stability_boundary as stability_boundary
 from ._steady import SteadyState as SteadyState

@@ -8,6 +8,9 @@
 - ``bpm-jax sweep scenario.toml [--out DIR]``: the scenario's ``[sweep]`` grid
   with a progress bar; writes the per-case metrics CSV and, for an (ηΠ, clearance)
   grid, the stability map.
+- ``bpm-jax stability scenario.toml [--out DIR] [--contact C]``: onset curves
+  ηΠ*(walk) and ηΠ*(flip) (or the scenario's ``[stability]`` curves); writes
+  ``onset_curves.csv`` and ``onset_curves.png``.
 
 The scenario format is documented in `bpm_jax._scenario`.
 """
@@ -30,11 +33,16 @@ def _parser():
     d.add_argument("--steps-per-unit", type=int, default=100)
     d.add_argument("--quick", action="store_true", help="tiny sizes (a smoke test)")
     d.add_argument("--float32", action="store_true", help="run in float32 instead of float64")
-    for name, text in (("run", "simulate a scenario file"), ("sweep", "run a scenario's [sweep] grid")):
+    for name, text in (("run", "simulate a scenario file"), ("sweep", "run a scenario's [sweep] grid"),
+                       ("stability", "onset curves ηΠ* against bit walk and flip (or the [stability] table)")):
         r = sub.add_parser(name, help=text)
         r.add_argument("scenario", help="scenario TOML file")
         r.add_argument("--out", default=None, help="output folder (default: the scenario's [output] dir)")
         r.add_argument("--quiet", action="store_true", help="no progress bar")
+        if name == "stability":
+            r.add_argument("--contact", choices=("ideal", "free", "steady"), default=None,
+                           help="linearise with ideal, free or steady-contact stabilizers (default: the "
+                                "scenario's [stability] contact, else ideal)")
         if name == "sweep":
             r.add_argument("--cpu-devices", type=int, default=os.cpu_count() or 1,
                            help="on a CPU, split it into this many JAX devices so the sweep's shards run on "
@@ -154,6 +162,51 @@ def _sweep(sc, out: Path, quiet: bool) -> list[Path]:
     return written
 
 
+def _stability(sc, out: Path, contact=None) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from . import plot
+    from ._stability import onset_curve
+
+    opts = dict(sc.stability)
+    contact = contact or opts["contact"]
+    force = opts["force"]
+    if contact == "steady" and force is None:
+        force = tuple(float(f) for f in np.asarray(sc.rss.forces)[-1])
+    curves = [onset_curve(sc.params, name, vals, contact=contact, rss=force if contact == "steady" else None,
+                          eta_pi_range=opts["eta_pi_range"], n=opts["n"])
+              for name, vals in opts["curves"].items()]
+    rows = []
+    for c in curves:
+        deg = c.parameter in ("walk", "flip")
+        for v, e, w, pch, stt in zip(c.values, c.eta_pi, c.omega, c.pitch, c.status):
+            row = dict(parameter=c.parameter, value=f"{v:.10g}", value_deg=f"{np.degrees(v):.6g}" if deg else "",
+                       eta_pi_critical=f"{e:.10g}", omega=f"{w:.10g}", pitch=f"{pch:.10g}", status=str(stt))
+            if sc.scales is not None:
+                row["pitch_m"] = f"{pch * float(sc.scales.length):.6g}"
+            rows.append(row)
+    head = f"bpm_jax stability: {sc.title}; contact {contact}; onset ηΠ* per value (NaN: no onset in range)"
+    written = [_write_csv(out / "onset_curves.csv", rows, head)]
+    fig = plot.onset_curve(curves)
+    fig.suptitle(f"{sc.title} ({contact} contact)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out / "onset_curves.png", dpi=110)
+    plt.close(fig)
+    written.append(out / "onset_curves.png")
+    at = float(np.asarray(sc.params.eta_pi))
+    for c in curves:
+        ok = np.isfinite(c.eta_pi)
+        lo = f"{np.nanmin(c.eta_pi):.4g}" if ok.any() else "none"
+        hi = f"{np.nanmax(c.eta_pi):.4g}" if ok.any() else "none"
+        print(f"{sc.title}: ηΠ*({c.parameter}) from {lo} to {hi} over {len(c.values)} values "
+              f"(the scenario's ηΠ = {at:.4g})")
+    return written
+
+
 def main(argv=None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
@@ -189,7 +242,12 @@ def main(argv=None) -> int:
             print(f"note: {note}")
         out = Path(args.out or sc.out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        paths = _run(sc, out) if args.command == "run" else _sweep(sc, out, args.quiet)
+        if args.command == "run":
+            paths = _run(sc, out)
+        elif args.command == "sweep":
+            paths = _sweep(sc, out, args.quiet)
+        else:
+            paths = _stability(sc, out, args.contact)
     for p in paths:
         print(f"wrote {p}")
     return 0

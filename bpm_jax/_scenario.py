@@ -31,6 +31,14 @@ grid (``[sweep]``)::
     eta_pi = {start = 0.1, stop = 0.3, num = 16}
     clearance = [0.0, 0.01, 0.02]
     window = 2.5                  # optional, scaled; also length (default [run]'s)
+    [stability]                   # bpm-jax stability: onset curves ηΠ*(parameter)
+    contact = "ideal"             # ideal | free | steady (steady: about the RSS force)
+    walk_deg = {start = -30.0, stop = 30.0, num = 13}   # one curve per key: walk_deg,
+    flip_deg = [-20.0, 0.0, 20.0] # flip_deg or a scaled leaf (epsilon, rss_position,
+                                  # weight, clearance, tilt_limit, walk, flip)
+    force = [0.02, 0.0]           # steady only (or force_kn); default: [rss]'s last force
+    eta_pi_range = [0.02, 2.0]    # the ηΠ scan of each onset, and its size n
+    n = 40
 
 Every key is checked: a misspelt or misplaced key, a wrong type or a bad value
 raises `ScenarioError` naming it.
@@ -62,7 +70,10 @@ _RUN = ("length", "length_m", "steps_per_unit", "initial_inclination", "initial_
         "snap", "float32")
 _OUTPUT = ("dir", "survey_interval_m")
 _SWEEP_OPTS = ("window", "chunk_size", "length")
-_TOP = ("title", "params", "physical", "rss", "run", "output", "sweep")
+_STABILITY_CURVES = ("walk_deg", "flip_deg", "walk", "flip", "epsilon", "rss_position", "weight", "clearance",
+                     "tilt_limit")
+_STABILITY = ("contact", "force", "force_kn", "eta_pi_range", "n") + _STABILITY_CURVES
+_TOP = ("title", "params", "physical", "rss", "run", "output", "sweep", "stability")
 
 
 class ScenarioError(ValueError):
@@ -86,6 +97,7 @@ class Scenario:
     survey_interval_m: float = 30.0
     sweep_grid: dict = field(default_factory=dict)
     sweep_options: dict = field(default_factory=dict)
+    stability: dict = field(default_factory=dict)
     float32: bool = False
     notes: list = field(default_factory=list)
 
@@ -325,8 +337,54 @@ def load_scenario(path) -> Scenario:
         make_grid(params.segments, spu)
     except ValueError as e:
         raise ScenarioError(f"[run] steps_per_unit: {e} (or set snap = true)") from None
+    stab = _stability(_table(doc, "stability", _STABILITY), params, rss, scales)
     return Scenario(title, params, rss, float(length), int(spu), float(inc), azi, scales, rss_limit, out_dir,
-                    interval, grid, opts, f32, notes)
+                    interval, grid, opts, stab, f32, notes)
+
+
+def _stability(t, params, rss, scales):
+    """The ``[stability]`` table: onset curves (parameter name → values, radians for
+    angles), the contact linearisation, its force, the ηΠ scan."""
+    contact = t.get("contact", "ideal")
+    if contact not in ("ideal", "free", "steady"):
+        raise ScenarioError(f"[stability] contact: expected ideal, free or steady, got {contact!r}")
+    curves = {}
+    for k in _STABILITY_CURVES:
+        if k in t:
+            v = _axis(t[k], f"[stability] {k}").ravel()
+            name = k[:-4] if k.endswith("_deg") else k
+            if name in curves:
+                raise ScenarioError(f"[stability] {k}: give {name} or {name}_deg, not both")
+            vals = np.radians(v) if k.endswith("_deg") else v
+            for x in vals:
+                try:
+                    params.replace(**{name: float(x)})
+                except ValueError as e:
+                    raise ScenarioError(f"[stability] {k}: {e}") from None
+            curves[name] = vals
+    if not curves:  # the classic pictures: against bit walk and against flip
+        curves = {n: np.radians(np.linspace(-30.0, 30.0, 13)) for n in ("walk", "flip")}
+    if "force" in t and "force_kn" in t:
+        raise ScenarioError("[stability]: give force or force_kn, not both")
+    force = None
+    if "force_kn" in t:
+        if scales is None:
+            raise ScenarioError("[stability] force_kn: kN need a [physical] scenario (use force)")
+        force = _numbers(t["force_kn"], "[stability] force_kn") * 1e3 / float(scales.force)
+    elif "force" in t:
+        force = _numbers(t["force"], "[stability] force")
+    if force is not None and force.shape != (2,):
+        raise ScenarioError(f"[stability] force: expected [f2, f3], got shape {force.shape}")
+    if contact == "steady" and force is None:
+        force = np.asarray(rss.forces)[-1]  # the schedule's last (final) force
+    rng = _numbers(t.get("eta_pi_range", [0.02, 2.0]), "[stability] eta_pi_range")
+    if rng.shape != (2,) or not 0 < rng[0] < rng[1]:
+        raise ScenarioError(f"[stability] eta_pi_range: expected [low, high] with 0 < low < high, got {rng.tolist()}")
+    n = t.get("n", 40)
+    if isinstance(n, bool) or not isinstance(n, int) or n < 2:
+        raise ScenarioError(f"[stability] n: expected an integer ≥ 2, got {n!r}")
+    return dict(curves=curves, contact=contact, force=None if force is None else tuple(float(f) for f in force),
+                eta_pi_range=(float(rng[0]), float(rng[1])), n=n)
 
 
 def _snap(segments, spu):

@@ -15,16 +15,36 @@ so ``g_k = φ_k v − w`` and the bit law yields a 4 × 4 characteristic matrix
 - ``contact="steady"``: about the constant-curvature state a constant RSS force
   leads to (`bpm_jax.steady_state`); the contact force perturbation is the contact
   solve's implicit tangent there (radially held, sliding along the curved wall).
+  With a tilt limit (`Params.tilt_limit`) whose steady tilt sits on the limit, the
+  bit-gauge row is linearised the same way (the tilt held on the circle |ψ| = ψ*,
+  free to turn along it); `StabilityResult.active` says which rows are active.
+
+For ``"ideal"`` and ``"free"`` the reference is the straight hole, where the tilt is
+zero, so a tilt limit never acts there.
 
 Gravity is linearised about `inclination` (its factor sin⟨Θ⟩_(1) becomes
 cos(inclination) times the plane-2 chord perturbation). ``s = 0`` is always a root
 (a rigid rotation of the whole hole); it is reported and excluded from stability.
+
+**Onsets.** The onset ηΠ* is the largest ηΠ at which stability is lost as ηΠ
+decreases (stable just above it, unstable just below). `critical_eta_pi` finds it
+without a starting guess: the spectral abscissa (the largest real part of the
+non-zero eigenvalues of the pseudospectral generator, `generator_matrix`) is
+evaluated on a log-spaced ηΠ grid in one batched, jitted call; the largest interval
+where it changes sign from + (below) to − (above) is narrowed by two more batched
+rounds; Newton's method on ``det Δ(iω; ηΠ) = 0`` refines the crossing; and the
+result is accepted only if Newton converged, ηΠ* > 0, it lies in the bracket, the
+root pair is the rightmost one there (no other non-zero eigenvalue to its right)
+and it crosses the right way (``Re dS/dηΠ < 0``). Otherwise ηΠ* is NaN and
+`HopfPoint.status` says why. The derivative of ηΠ* is that of the implicit function
+(one Newton step at the root carries it), so ``grad`` and ``jacfwd`` give
+d ηΠ*/d(parameters).
 """
 
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -34,9 +54,21 @@ from ._bha import bha_statics, contact_compliance
 from ._bit import bit_rate, hole_direction
 from ._params import Params, _values
 
-__all__ = ["contact_tangent", "characteristic_matrix", "generator_matrix", "linear_boundaries", "stability_boundary", "StabilityBoundary", "linear_stability", "critical_eta_pi", "StabilityResult", "HopfPoint"]
+__all__ = ["contact_tangent", "characteristic_matrix", "generator_matrix", "linear_boundaries", "stability_boundary",
+           "StabilityBoundary", "linear_stability", "critical_eta_pi", "StabilityResult", "HopfPoint",
+           "HOPF_STATUS", "onset_curve", "OnsetCurve"]
 
 _CONTACTS = ("ideal", "free", "steady")
+
+#: Meaning of `HopfPoint.status` (an integer index into this tuple).
+HOPF_STATUS = (
+    "onset",  # a validated onset: ηΠ* > 0, converged, the rightmost pair, losing stability as ηΠ decreases
+    "no_onset",  # the spectral abscissa does not lose stability anywhere in eta_pi_range
+    "not_converged",  # Newton did not converge from the bracket (or from `guess`)
+    "not_rightmost",  # converged to a root that is not the rightmost pair (or outside the bracket)
+    "wrong_direction",  # the crossing gains stability as ηΠ decreases
+    "nonpositive",  # converged to ηΠ ≤ 0 (not physical)
+)
 
 
 def _check_contact(contact):
@@ -44,19 +76,46 @@ def _check_contact(contact):
         raise ValueError(f"contact must be one of {_CONTACTS}, got {contact!r}")
 
 
-def contact_tangent(params: Params, rss_force, inclination=0.0):
-    """Tangent ``∂F/∂q`` (shape (m, 2, m, 2)) of the contact forces at the steady state
-    that the constant `rss_force` leads to, from the contact solve's implicit JVP: on
-    the wall it holds the stabilizer radially and lets it slide with the wall
-    curvature's tangential stiffness; a floating stabilizer has zero tangent."""
+def _steady_linearisation(params: Params, rss_force, inclination=0.0):
+    """Contact tangent ``∂F/∂q`` over every contact row at the steady state of the
+    constant `rss_force`, and which rows are active (on the wall / saturated).
+
+    The rows are the non-ideal stabilizers, then the bit gauge when `params` has a
+    tilt limit (`bpm_jax._step.static_contact`): the offsets ``q`` are those the
+    rows would have without any row force (the stabilizer offsets δ and the tilt ψ).
+    """
     from ._steady import steady_state
-    from ._step import _solve_walls, param_walls
+    from ._step import _solve_walls, static_contact
 
     ss = steady_state(params, rss_force, inclination)
-    C = jnp.asarray(contact_compliance(params.segments))
-    walls = param_walls(params, C.dtype)  # (an ellipse: its local curvature replaces 1/R̃*)
-    q_ss = ss.stabilizer_offset - jnp.einsum("ij,jp->ip", C, ss.contact_force)
-    return jax.jacfwd(lambda q: _solve_walls(q, C, walls, ss.contact_force, 2, 10))(q_ss)
+    dt = ss.contact_force.dtype
+    gauge = params.has_tilt_limit
+    C, walls = static_contact(params, dt, gauge)
+    F, off = ss.contact_force, ss.stabilizer_offset
+    if gauge:  # the solver's gauge variable is F_g = −G; its "offset" is the tilt ψ
+        F = jnp.concatenate([F, -ss.gauge_force[None, :]], axis=0)
+        off = jnp.concatenate([off, ss.bit_tilt[None, :]], axis=0)
+    q = off - jnp.einsum("ijab,jb->ia", C, F)
+    # F already solves the problem for q: with no sweeps the solver returns it (one
+    # row: its closed form) and its tangent rule linearises there
+    T = jax.jacfwd(lambda q: _solve_walls(q, C, walls, F, 0, 0))(q)
+    R, axes, _ = walls
+    ideal = (R == 0) if axes is None else jnp.all(axes == 0, axis=-1)
+    active = (jnp.sum(F * F, axis=-1) > 0) | ideal
+    return T, active
+
+
+def contact_tangent(params: Params, rss_force, inclination=0.0):
+    """Tangent ``∂F/∂q`` of the contact forces at the steady state that the constant
+    `rss_force` leads to, from the contact solve's implicit JVP: on the wall it holds
+    the stabilizer radially and lets it slide with the wall curvature's tangential
+    stiffness; a floating stabilizer has zero tangent.
+
+    Shape ``(mt, 2, mt, 2)``: the ``m = n − 1`` non-ideal stabilizers, then (when
+    `params` has a tilt limit) the bit gauge, whose row is the tilt ψ held on the
+    circle |ψ| = ψ* when the steady tilt is saturated (zero tangent otherwise).
+    """
+    return _steady_linearisation(params, rss_force, inclination)[0]
 
 
 def _segment_values(params, segments, contact):
@@ -76,6 +135,14 @@ def _segment_values(params, segments, contact):
     return seg
 
 
+def _tangent_for(params, contact, rss, inclination, tangent=None):
+    if contact != "steady" or tangent is not None:
+        return tangent
+    if rss is None:
+        raise ValueError('contact="steady" needs rss_force (the constant RSS force of the steady state)')
+    return contact_tangent(params, rss, inclination)
+
+
 def characteristic_matrix(params: Params, s, contact: str = "ideal", inclination=0.0, rss_force=None,
                           tangent=None, *, segments=None):
     """``Δ(s)`` (4 × 4 complex) acting on ``(v2, v3, w2, w3)``; ``det Δ(s) = 0`` at roots.
@@ -88,73 +155,118 @@ def characteristic_matrix(params: Params, s, contact: str = "ideal", inclination
     """
     _check_contact(contact)
     segs = _segment_values(params, segments, contact)
-    if contact == "steady" and tangent is None:
-        if rss_force is None:
-            raise ValueError('contact="steady" needs rss_force (the constant RSS force of the steady state)')
-        tangent = contact_tangent(params, rss_force, inclination)
-    seg = jnp.asarray(segs)
+    tangent = _tangent_for(params, contact, rss_force, inclination, tangent)
+    law = _law_matrix(params, contact, inclination, tangent, None if segments is None else segs)
+    return _delta(law, segs, s)
+
+
+def _law_matrix(params, contact, inclination, tangent, segments=None):
+    """The linearised bit law as one real matrix ``L`` (4, 2n + 2): ``(dθ0/dξ, Θ0) =
+    L (chords, w)`` (`_linear_law` is linear, so this is exact and its complex
+    extension is the same matrix)."""
+    n = params.n_stabilizers
+    dt = jnp.result_type(float)
+
+    def f(z):
+        rate, direction = _linear_law(params, z[:2 * n].reshape(n, 2), z[2 * n:], contact, inclination, tangent,
+                                      segments)
+        return jnp.concatenate([rate, direction])
+
+    return jax.jacfwd(f)(jnp.zeros(2 * n + 2, dt))
+
+
+def _delta(law, segments, s):
+    """``Δ(s)`` from the law matrix: columns (v2, v3, w2, w3) of
+    ``[s w − rate; v − Θ0]`` with chords ``φ_k(s) v``."""
+    n = law.shape[1] // 2 - 1
+    seg = jnp.asarray(segments, dtype=law.dtype)
     sk = jnp.concatenate([jnp.zeros(1, seg.dtype), jnp.cumsum(seg)])
-    s = jnp.asarray(s, dtype=complex)
+    s = jnp.asarray(s, dtype=jnp.result_type(law.dtype, complex))
     small = jnp.abs(s) < 1e-12
     s_safe = jnp.where(small, 1.0, s)
     phi = jnp.where(small, 1.0, (jnp.exp(-s_safe * sk[:-1]) - jnp.exp(-s_safe * sk[1:])) / (s_safe * seg))
-    cols = []
-    for j in range(4):
-        u = jnp.zeros(4, dtype=complex).at[j].set(1.0)
-        v, w = u[:2], u[2:]
-        rate, direction = _linear_law(params, phi[:, None] * v[None, :], w, contact, inclination, tangent, segs)
-        cols.append(jnp.concatenate([s * w - rate, v - direction]))
-    return jnp.stack(cols, axis=1)
+    Lc = law[:, :2 * n].reshape(4, n, 2)
+    Lw = law[:, 2 * n:]
+    P = jnp.einsum("k,akb->ab", phi, Lc)  # (4, 2): the response to v
+    eye = jnp.eye(2, dtype=s.dtype)
+    top = jnp.concatenate([-P[:2], s * eye - Lw[:2]], axis=1)
+    bottom = jnp.concatenate([eye - P[2:], -Lw[2:]], axis=1)
+    return jnp.concatenate([top, bottom], axis=0)
 
 
 def _linear_law(params, chords, w, contact, inclination, tangent, segments=None):
     """Linearised bit law for chord-mean perturbations `chords` (n, 2) and bit
-    perturbation `w` (2,): returns (dθ0/dξ, Θ0), both linear in the inputs."""
+    perturbation `w` (2,): returns (dθ0/dξ, Θ0), both linear in the inputs.
+
+    The contact rows respond to the offsets they would have without row forces
+    (stabilizer offsets δ, then the tilt ψ for a tilt-limit row): held at the
+    centre (``"ideal"``), force-free (``"free"``), or through the steady contact
+    `tangent` (``"steady"``, `contact_tangent`).
+    """
     m = params.n_nonideal
     dt = chords.dtype
     segments = params.segments if segments is None else segments
-    C = jnp.asarray(contact_compliance(segments), dtype=dt)
     zf = jnp.zeros((m, 2), dtype=dt)
     zr = jnp.zeros((2,), dtype=dt)
     g = chords - w[None, :]
     load = jnp.stack([-params.weight * jnp.cos(inclination) * chords[0, 0], 0.0 * chords[0, 0]])
     free = bha_statics(segments, g, zr, params.rss_position, load, zf)
+    f_gauge = zr
     if contact == "ideal" and m:
+        C = jnp.asarray(contact_compliance(segments), dtype=dt)
         fc = -jnp.linalg.solve(C, free.deflection)
-    elif contact == "steady" and m:
-        fc = jnp.einsum("iajb,jb->ia", jnp.asarray(tangent, dtype=dt), free.deflection)
+    elif contact == "steady" and tangent.shape[0]:
+        q = free.deflection
+        if tangent.shape[0] > m:  # the gauge row: the free tilt ψ = θ0 − Θ0
+            q = jnp.concatenate([q, (w - hole_direction(w, free.bit_force, params.eta_pi, params.walk))[None]])
+        rows = jnp.einsum("iajb,jb->ia", jnp.asarray(tangent, dtype=dt), q)
+        fc = rows[:m]
+        if tangent.shape[0] > m:
+            f_gauge = rows[m]
     else:
         fc = zf
     r = bha_statics(segments, g, zr, params.rss_position, load, fc)
-    # the bit law of the simulator
+    # the bit law of the simulator; the cutters carry F0 + F_g when the gauge is loaded
     rate = bit_rate(r.bit_moment, params.eta_pi, params.epsilon, params.flip)
-    return rate, hole_direction(w, r.bit_force, params.eta_pi, params.walk)
+    return rate, hole_direction(w, r.bit_force + f_gauge, params.eta_pi, params.walk)
 
 
 def _det(params, s, contact, inclination, tangent=None, segments=None):
     return jnp.linalg.det(characteristic_matrix(params, s, contact, inclination, tangent=tangent, segments=segments))
 
 
-def _newton_roots(params, starts, contact, inclination, iterations, tangent):
+@functools.partial(jax.jit, static_argnums=(3, 5))
+def _newton_roots(params, starts, caps, contact, inclination, iterations, tangent):
+    """Newton's method on det Δ(s) from each start, each step at most `caps` long
+    (so a refinement cannot jump into a neighbouring root's basin)."""
     f = lambda s: _det(params, s, contact, inclination, tangent)
     df = jax.grad(f, holomorphic=True)
 
-    def one(s):
+    def one(s, cap):
         def body(_, s):
             step = f(s) / df(s)
+            size = jnp.abs(step)
+            step = jnp.where(size > cap, step * (cap / jnp.where(size > cap, size, 1.0)), step)
             return jnp.where(jnp.isfinite(step), s - step, s)
 
         return jax.lax.fori_loop(0, iterations, body, s)
 
-    return jax.vmap(one)(starts)
+    return jax.vmap(one)(starts, caps)
 
 
-def _sigma_min(params, s, contact, inclination, tangent=None):
-    return jnp.linalg.svd(characteristic_matrix(params, s, contact, inclination, tangent=tangent),
-                          compute_uv=False)[-1]
+@functools.partial(jax.jit, static_argnums=(2,))
+def _sigma_many(params, s, contact, inclination, tangent):
+    """Smallest and largest singular values of Δ at each `s`."""
+
+    def one(z):
+        sv = jnp.linalg.svd(characteristic_matrix(params, z, contact, inclination, tangent=tangent),
+                            compute_uv=False)
+        return sv[-1], sv[0]
+
+    return jax.vmap(one)(s)
 
 
-def _dde_matrices(params, contact, inclination, tangent):
+def _dde_matrices(law, segments):
     """Point-delay form of the linearised model.
 
     With ``Y = ∫ Θ0 dξ`` the chord means are point differences
@@ -162,48 +274,49 @@ def _dde_matrices(params, contact, inclination, tangent):
     ``x' = Σ_k A_k x(ξ − s̃_k)`` (k = 0..n, s̃_0 = 0). Returns ``A`` (n+1, 4, 4).
     The extra root s = 0 of this form (Y + const) adds to the rigid rotation.
     """
-    n = params.n_stabilizers
-    seg = jnp.asarray(params.segments)
-    dt = jnp.result_type(float)
-
-    def rhs(theta0, Y):
-        chords = (Y[:-1] - Y[1:]) / seg[:, None]
-        rate, Theta = _linear_law(params, chords, theta0, contact, inclination, tangent)
-        return jnp.concatenate([rate, Theta])
-
-    z2, zY = jnp.zeros(2, dt), jnp.zeros((n + 1, 2), dt)
-    Jt = jax.jacfwd(rhs, 0)(z2, zY)  # (4, 2)
-    JY = jax.jacfwd(rhs, 1)(z2, zY)  # (4, n+1, 2)
-    A = jnp.zeros((n + 1, 4, 4), dt)
-    A = A.at[0, :, :2].set(Jt)
-    return A.at[:, :, 2:].set(jnp.moveaxis(JY, 1, 0))
+    n = law.shape[1] // 2 - 1
+    seg = jnp.asarray(segments, dtype=law.dtype)
+    Lc = law[:, :2 * n].reshape(4, n, 2) / seg[None, :, None]
+    z = jnp.zeros((4, 1, 2), law.dtype)
+    # Y_j enters chord j with +1/λ_j (its leading end) and chord j − 1 with −1/λ_{j−1}
+    AY = jnp.concatenate([Lc, z], axis=1) - jnp.concatenate([z, Lc], axis=1)  # (4, n+1, 2)
+    A = jnp.zeros((n + 1, 4, 4), law.dtype)
+    A = A.at[0, :, :2].set(law[:, 2 * n:])
+    return A.at[:, :, 2:].set(jnp.moveaxis(AY, 1, 0))
 
 
-def _chebyshev(M: int, tau: float, lags):
-    """Nodes on [−τ, 0] (node 0 at 0), differentiation matrix and the Lagrange
-    basis evaluated at ``−lag`` for each lag (numpy)."""
+@functools.lru_cache(maxsize=None)
+def _chebyshev_unit(M: int):
+    """Chebyshev points ``t_j = cos(πj/M)`` on [−1, 1], the differentiation matrix
+    there and the barycentric weights (numpy, cached per order)."""
     j = np.arange(M + 1)
     t = np.cos(np.pi * j / M)
     c = np.where((j == 0) | (j == M), 2.0, 1.0) * (-1.0) ** j
     X = t[:, None] - t[None, :]
     D = np.outer(c, 1 / c) / (X + np.eye(M + 1))
     D -= np.diag(D.sum(axis=1))
-    nodes = tau * (t - 1) / 2
-    D *= 2 / tau
     bw = (-1.0) ** j * np.where((j == 0) | (j == M), 0.5, 1.0)
-    L = np.zeros((len(lags), M + 1))
-    for k, lag in enumerate(lags):
-        d = -lag - nodes
-        hit = np.abs(d) < 1e-13 * max(tau, 1.0)
-        if hit.any():
-            L[k, np.argmax(hit)] = 1.0
-        else:
-            q = bw / d
-            L[k] = q / q.sum()
-    return nodes, D, L
+    return t, D, bw
 
 
-def generator_matrix(params: Params, contact: str = "ideal", *, inclination=0.0, tangent=None, order: int = 64):
+def _chebyshev(M: int, tau, lags):
+    """Nodes on [−τ, 0] (node 0 at 0), differentiation matrix and the Lagrange
+    basis evaluated at ``−lag`` for each lag. `tau` and `lags` may be traced (the
+    λ values of a `segments` override)."""
+    t, D, bw = _chebyshev_unit(M)
+    tau = jnp.asarray(tau)
+    lags = jnp.asarray(lags)
+    dt = jnp.result_type(tau, lags)
+    nodes = tau * (jnp.asarray(t, dt) - 1) / 2
+    d = -lags[:, None] - nodes[None, :]
+    hit = jnp.abs(d) < 1e-13 * jnp.maximum(tau, 1.0)
+    q = jnp.asarray(bw, dt) / jnp.where(hit, 1.0, d)
+    L = jnp.where(jnp.any(hit, axis=1, keepdims=True), hit.astype(dt), q / jnp.sum(q, axis=1, keepdims=True))
+    return nodes, jnp.asarray(D, dt) * (2 / tau), L
+
+
+def generator_matrix(params: Params, contact: str = "ideal", *, inclination=0.0, tangent=None, order: int = 64,
+                     rss_force=None, segments=None):
     """Chebyshev pseudospectral discretisation of the infinitesimal generator.
 
     The state ``x = (θ0, Y)`` on the history interval [−λ, 0] is represented by its
@@ -211,51 +324,49 @@ def generator_matrix(params: Params, contact: str = "ideal", *, inclination=0.0,
     equation, the others the derivative (the approach of TRACE-DDE). The
     eigenvalues approximate the rightmost characteristic roots with spectral
     accuracy (a double zero: the rigid rotation and ``Y`` + const). Returns a
-    real ``(4 (order + 1))²`` matrix.
+    real ``(4 (order + 1))²`` matrix. ``contact="steady"`` needs `tangent` or
+    `rss_force`; `segments` overrides the λ values as in `characteristic_matrix`.
     """
-    A = _dde_matrices(params, contact, inclination, tangent)
-    lags = np.concatenate([[0.0], np.cumsum(params.segments)])
-    _, D, L = _chebyshev(order, float(lags[-1]), lags)
-    top = jnp.einsum("kab,kj->ajb", A, jnp.asarray(L, A.dtype)).reshape(4, -1)
-    rest = jnp.kron(jnp.asarray(D[1:], A.dtype), jnp.eye(4, dtype=A.dtype))
+    _check_contact(contact)
+    segs = _segment_values(params, segments, contact)
+    tangent = _tangent_for(params, contact, rss_force, inclination, tangent)
+    return _generator(_law_matrix(params, contact, inclination, tangent, None if segments is None else segs), segs,
+                      order)
+
+
+def _generator(law, segments, order):
+    A = _dde_matrices(law, segments)
+    seg = jnp.asarray(segments, A.dtype)
+    lags = jnp.concatenate([jnp.zeros(1, A.dtype), jnp.cumsum(seg)])
+    _, D, L = _chebyshev(order, lags[-1], lags)
+    top = jnp.einsum("kab,kj->ajb", A, L.astype(A.dtype)).reshape(4, -1)
+    rest = jnp.kron(D[1:].astype(A.dtype), jnp.eye(4, dtype=A.dtype))
     return jnp.concatenate([top, rest], axis=0)
 
 
-@jax.jit
-def _eigvals(G):
-    return jnp.linalg.eigvals(G)
-
-
-_generator_jit = jax.jit(generator_matrix, static_argnames=("contact", "order"))
-
-
-def _spectral_starts(params, contact, inclination, tangent, order, region):
-    G = _generator_jit(params, contact, inclination=inclination, tangent=tangent, order=order)
-    ev = np.asarray(_eigvals(G))
-    re_min, im_max = region
-    keep = np.isfinite(ev) & (ev.real > re_min) & (np.abs(ev.imag) < im_max)
-    ev = ev[keep]
-    # a fixed number of starts, so the Newton refinement compiles once per order
-    return np.concatenate([ev, np.full(G.shape[0] - ev.size, ev[0] if ev.size else 0.0)])
-
-
-@functools.partial(jax.jit, static_argnums=(2,))
-def _sigma_many(params, s, contact, inclination, tangent):
-    return jax.vmap(lambda z: _sigma_min(params, z, contact, inclination, tangent))(s)
+@functools.partial(jax.jit, static_argnames=("contact", "order"))
+def _spectrum(params, contact, inclination, tangent, order):
+    return jnp.linalg.eigvals(generator_matrix(params, contact, inclination=inclination, tangent=tangent,
+                                               order=order))
 
 
 class StabilityResult(NamedTuple):
     """Rightmost non-zero characteristic roots (per unit ℓ1), sorted by real part.
 
-    `residuals` are the smallest singular values of Δ(s) at each root;
-    `zero_root_residual` that at s = 0 (the structural rigid-rotation root);
-    `stable` is True when every reported root has a negative real part.
+    - `roots`, `residuals`: the roots and the smallest singular value of Δ(s) at
+      each (all below 1e-10 of Δ's largest singular value: Newton converged);
+    - `zero_root_residual`: that at s = 0 (the structural rigid-rotation root);
+    - `stable`: True when every reported root has a negative real part;
+    - `active`: for ``contact="steady"``, one bool per contact row (the non-ideal
+      stabilizers, then the bit gauge when `tilt_limit` is set): on the wall /
+      saturated, hence linearised as held there. ``None`` for ideal and free.
     """
 
     roots: np.ndarray
     residuals: np.ndarray
     zero_root_residual: float
     stable: bool
+    active: Any = None
 
 
 def _default_starts(re=(-6.0, 2.0), im_max=40.0):
@@ -272,36 +383,41 @@ def linear_stability(params: Params, contact: str = "ideal", rss=None, *, n_root
     ``method="spectral"`` (default): the eigenvalues of the Chebyshev
     discretisation of the infinitesimal generator (`generator_matrix`, `order`
     nodes) inside `region` = (min Re s, max |Im s|) are refined by Newton's method
-    on ``det Δ(s)``, so no root in the region is missed. ``method="grid"``: Newton
-    from a grid of starts (Re s ∈ [−6, 2], |Im s| ≤ 40, or `starts`). Converged,
-    distinct, non-zero roots are returned with the smallest singular value of Δ at
-    each. ``contact="steady"`` linearises about the constant-curvature state of
-    the constant RSS force `rss` (2,), with the contact tangent from the NCP's JVP.
+    on ``det Δ(s)``, so no root in the region is missed. Each Newton step is capped
+    at a quarter of the distance to the nearest other eigenvalue (clusters of
+    eigenvalues, multiple roots, count as one), and a refinement
+    is kept only if it converged (smallest singular value of Δ below 1e-10 of the
+    largest) and stayed nearer its own eigenvalue than to any other, so it cannot
+    land on a neighbour's root. ``method="grid"``: Newton from a grid of
+    starts (Re s ∈ [−6, 2], |Im s| ≤ 40, or `starts`); roots between starts can be
+    missed. Distinct, non-zero roots are returned. ``contact="steady"`` linearises
+    about the constant-curvature state of the constant RSS force `rss` (2,), with
+    the contact tangent from the NCP's JVP (and the bit gauge when the steady tilt
+    is saturated).
     """
     _check_contact(contact)
     if method not in ("spectral", "grid"):
         raise ValueError(f'method must be "spectral" or "grid", got {method!r}')
     if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or order < 4:
         raise ValueError(f"order must be an integer ≥ 4, got {order!r}")
+    if contact == "steady" and rss is None:
+        raise ValueError('contact="steady" needs rss (the constant RSS force of the steady state)')
     with jax.enable_x64(True):
-        tangent = None
+        tangent = active = None
+        incl = jnp.asarray(inclination, float)
         if contact == "steady":
-            if rss is None:
-                raise ValueError('contact="steady" needs rss (the constant RSS force of the steady state)')
-            tangent = contact_tangent(params, jnp.asarray(rss, dtype=float), inclination)
+            tangent, active = _steady_linearisation_jit(params, jnp.asarray(rss, dtype=float), incl)
+            active = np.asarray(active)
+        zero = float(_sigma_many(params, jnp.zeros(1, complex), contact, incl, tangent)[0][0])
         if method == "spectral":
-            starts = _spectral_starts(params, contact, inclination, tangent, int(order), region)
-        elif starts is None:
-            starts = _default_starts()
-        starts = np.asarray(starts, dtype=complex)
-        if starts.size == 0:
-            zero = float(_sigma_many(params, jnp.zeros(1, complex), contact, inclination, tangent)[0])
-            return StabilityResult(np.zeros(0, complex), np.zeros(0), zero, True)
-        roots = np.asarray(jax.jit(_newton_roots, static_argnums=(2, 4))(params, jnp.asarray(starts), contact,
-                                                                        inclination, iterations, tangent))
-        res = np.asarray(_sigma_many(params, jnp.asarray(roots), contact, inclination, tangent))
-        zero = float(_sigma_many(params, jnp.zeros(1, complex), contact, inclination, tangent)[0])
-    keep = np.isfinite(roots) & (res < 1e-8) & (np.abs(roots) > 1e-6)
+            ev = np.asarray(_spectrum(params, contact, incl, tangent, int(order)))
+            re_min, im_max = region
+            ev = ev[np.isfinite(ev) & (ev.real > re_min) & (np.abs(ev.imag) < im_max) & (np.abs(ev) > 1e-6)]
+            roots, res = _refine_eigenvalues(params, contact, incl, tangent, ev, iterations)
+        else:
+            starts = np.asarray(_default_starts() if starts is None else starts, dtype=complex)
+            roots, res, _ = _converged_roots(params, contact, incl, tangent, starts, iterations)
+    keep = np.abs(roots) > 1e-6
     roots, res = roots[keep], res[keep]
     # rightmost first; a conjugate-like pair is ordered by imaginary part (positive first)
     order = np.lexsort((-roots.imag, -np.round(roots.real, 9)))
@@ -312,64 +428,334 @@ def linear_stability(params: Params, contact: str = "ideal", rss=None, *, n_root
             ures.append(e)
         if len(uniq) == n_roots:
             break
-    uniq = np.array(uniq)
-    return StabilityResult(uniq, np.array(ures), zero, bool(np.all(uniq.real < 0)) if len(uniq) else True)
+    uniq = np.array(uniq, dtype=complex)
+    return StabilityResult(uniq, np.array(ures), zero, bool(np.all(uniq.real < 0)) if len(uniq) else True, active)
+
+
+def _converged_roots(params, contact, incl, tangent, starts, iterations, caps=None):
+    """Newton from every start (steps capped by `caps`); the converged roots
+    (σ_min(Δ) ≤ 1e-10 σ_max(Δ)) and a mask of which starts gave one."""
+    if starts.size == 0:
+        return np.zeros(0, complex), np.zeros(0), np.zeros(0, bool)
+    caps = np.full(starts.size, np.inf) if caps is None else np.asarray(caps, float)
+    # a fixed batch size (a power of two), so repeated calls reuse one compile
+    size = max(64, 1 << int(np.ceil(np.log2(starts.size))))
+    pad = lambda z, fill: jnp.asarray(np.concatenate([z, np.full(size - z.size, fill)]))
+    roots = np.asarray(_newton_roots(params, pad(starts, starts[0]), pad(caps, np.inf), contact, incl,
+                                     int(iterations), tangent))[:starts.size]
+    smin, smax = (np.asarray(x)[:starts.size] for x in _sigma_many(params, jnp.asarray(roots), contact, incl,
+                                                                      tangent))
+    ok = np.isfinite(roots) & (smin <= 1e-10 * smax)
+    return roots[ok], smin[ok], ok
+
+
+def _refine_eigenvalues(params, contact, incl, tangent, ev, iterations):
+    """Newton refinement of the generator's eigenvalues `ev`. Each Newton step is
+    capped at a quarter of the distance to the nearest other eigenvalue, and a
+    root that ends nearer another eigenvalue than its own is dropped, so no
+    refinement lands on a neighbour's root (which would hide its own)."""
+    if ev.size == 0:
+        return np.zeros(0, complex), np.zeros(0)
+    # multiple roots (e.g. the two identical planes of an isotropic BHA) appear as
+    # clusters of eigenvalues: one start per cluster
+    starts = []
+    for e in ev[np.argsort(-ev.real)]:
+        if not any(abs(e - c) <= 1e-6 * (1 + abs(e)) for c in starts):
+            starts.append(e)
+    starts = np.array(starts)
+    gap = np.array([np.min(np.abs(np.delete(starts, i) - e), initial=1e3) for i, e in enumerate(starts)])
+    roots, res, ok = _converged_roots(params, contact, incl, tangent, starts, iterations, 0.25 * gap)
+    near = np.abs(roots - starts[ok]) < 0.5 * gap[ok]
+    return roots[near], res[near]
+
+
+_steady_linearisation_jit = jax.jit(_steady_linearisation)
 
 
 class HopfPoint(NamedTuple):
-    """Critical ηΠ where a root pair crosses the imaginary axis, its frequency ω (per
-    unit ℓ1), the pitch 2π/ω (units of ℓ1) and the residual |det Δ(iω)|."""
+    """A Hopf onset: the critical ηΠ* where the rightmost root pair crosses the
+    imaginary axis, losing stability as ηΠ decreases.
+
+    - `eta_pi`: ηΠ* (NaN unless `has_onset`);
+    - `omega`, `pitch`: the frequency ω (per unit ℓ1) and pitch 2π/ω (units of ℓ1)
+      of the neutral oscillation there (NaN unless `has_onset`);
+    - `residual`: |det Δ(iω)| at the last Newton iterate (for an isotropic BHA,
+      |D₊(iω)| of its forward-whirl block, see `_hopf_residual`);
+    - `has_onset`: the result is a validated onset (``status == 0``);
+    - `status`: index into `HOPF_STATUS` ("onset", "no_onset", "not_converged",
+      "not_rightmost", "wrong_direction", "nonpositive");
+    - `bracket`: ``(2,)`` the ηΠ interval of the spectral-abscissa scan that
+      brackets the onset after narrowing (NaN for a `guess` start or no onset).
+    """
 
     eta_pi: jax.Array
     omega: jax.Array
     pitch: jax.Array
     residual: jax.Array
+    has_onset: Any = None
+    status: Any = None
+    bracket: Any = None
+
+    def status_name(self):
+        """`status` as names (numpy array of str, or a str for a single point)."""
+        s = np.asarray(self.status)
+        names = np.asarray(HOPF_STATUS)[s]
+        return str(names) if names.ndim == 0 else names
 
 
-def critical_eta_pi(params: Params, contact: str = "ideal", rss=None, *, guess=(0.15, 4.7), inclination=0.0,
-                    iterations: int = 30, segments=None) -> HopfPoint:
-    """Hopf point: solve ``det Δ(iω; ηΠ) = 0`` for real ``(ηΠ, ω)`` by Newton's method.
+def _rightmost(ev):
+    """Spectral abscissa (max real part of the non-zero eigenvalues) and |Im| there."""
+    re = jnp.where(jnp.abs(ev) > 1e-5, ev.real, -jnp.inf)
+    k = jnp.argmax(re)
+    return re[k], jnp.abs(ev[k].imag)
 
-    Jittable and vmappable over the other parameters (ε, Δ, walk, flip, weight,
+
+def _law_at(params, contact, rss, inclination, segs, eta):
+    """The law matrix at ηΠ = `eta` (the steady state recomputed there)."""
+    p = params._replace_unchecked(eta_pi=eta)
+    tangent = contact_tangent(p, rss, inclination) if contact == "steady" else None
+    return _law_matrix(p, contact, inclination, tangent, segs)
+
+
+def _spectrum_at(params, contact, rss, inclination, segs, order, eta):
+    segv = params.segments if segs is None else segs
+    return jnp.linalg.eigvals(_generator(_law_at(params, contact, rss, inclination, segs, eta), segv, order))
+
+
+# the forward-whirl basis e₊ = (1, −i)/√2 of each lateral pair, for (v, w): J e₊ = i e₊,
+# so a rotation-equivariant block a I + b J acts on it as a + i b
+_E_PLUS = np.array([[1, 0], [-1j, 0], [0, 1], [0, -1j]]) / np.sqrt(2)
+
+
+def _whirl_coupling(D):
+    """max |e₋ᴴ Δ e₊| relative to max |Δ|: zero when the linearised BHA is isotropic
+    (no gravity term, no anisotropic contact), where Δ splits into forward- and
+    backward-whirl blocks."""
+    E = jnp.asarray(_E_PLUS, D.dtype)
+    return jnp.max(jnp.abs(E.T @ D @ E)) / jnp.max(jnp.abs(D))
+
+
+def _hopf_residual(params, contact, rss, inclination, segs, isotropic=False):
+    """``F(ηΠ, ω) = (Re, Im) det Δ(iω; ηΠ)`` (the steady state is recomputed at each ηΠ).
+
+    For an isotropic BHA (`isotropic`, traced) ``det Δ = D₊ D₋`` with the backward
+    whirl ``D₋(s) = conj D₊(s̄)``, and without walk or flip D₊ has real coefficients,
+    so every crossing is a double root of det Δ (a singular Newton system and an
+    ill-posed implicit derivative). There the forward-whirl block
+    ``D₊(iω) = det e₊ᴴ Δ e₊`` is used: each crossing pair is a simple root of it,
+    at ω > 0 (forward whirl) or ω < 0 (backward)."""
+    segv = params.segments if segs is None else segs
+
+    def F(x):
+        D = _delta(_law_at(params, contact, rss, inclination, segs, x[0]), segv, 1j * x[1])
+        E = jnp.asarray(_E_PLUS, D.dtype)
+        d = jnp.where(isotropic, jnp.linalg.det(E.conj().T @ D @ E), jnp.linalg.det(D))
+        return jnp.stack([d.real, d.imag])
+
+    return F
+
+
+def _crossing_index(a, loses):
+    """Largest interval ``j`` of the samples `a` (ascending ηΠ) where the abscissa
+    changes sign: from + to ≤ 0 (`loses`: stable above, unstable below) or from
+    ≤ 0 to + (gains). Returns (found, j)."""
+    pos = a > 0
+    mask = jnp.where(loses, pos[:-1] & ~pos[1:] & ~jnp.isnan(a[1:]), ~pos[:-1] & pos[1:] & ~jnp.isnan(a[:-1]))
+    j = mask.shape[0] - 1 - jnp.argmax(mask[::-1])
+    return jnp.any(mask), j
+
+
+def _narrow(absc, br, loses, rounds, k):
+    """`rounds` batched rounds of `k` interior abscissa samples, each keeping the
+    largest sub-interval with the same kind of sign change."""
+
+    def one(_, br):
+        lo, hi, a_lo, a_hi, w_lo, w_hi = br
+        t = jnp.arange(1, k + 1, dtype=lo.dtype) / (k + 1)
+        x = lo * (hi / lo) ** t
+        a, w = jax.vmap(absc)(x)
+        xs = jnp.concatenate([lo[None], x, hi[None]])
+        As = jnp.concatenate([a_lo[None], a, a_hi[None]])
+        Ws = jnp.concatenate([w_lo[None], w, w_hi[None]])
+        ok, j = _crossing_index(As, loses)
+        new = (xs[j], xs[j + 1], As[j], As[j + 1], Ws[j], Ws[j + 1])
+        return tuple(jnp.where(ok, n, o) for n, o in zip(new, br))
+
+    return jax.lax.fori_loop(0, rounds, one, br)
+
+
+def _bracket_start(br):
+    """(ηΠ, ω) from the linear interpolation of the abscissa across the bracket."""
+    lo, hi, a_lo, a_hi, w_lo, w_hi = br
+    den = a_lo - a_hi
+    t = jnp.clip(jnp.where(jnp.isfinite(den) & (den != 0), a_lo / jnp.where(den != 0, den, 1.0), 0.5), 0.0, 1.0)
+    return jnp.stack([lo + t * (hi - lo), w_lo + t * (w_hi - w_lo)])
+
+
+def _solve_crossing(params, contact, rss, inclination, segs, x0, bracket, loses, order, iterations):
+    """Newton on ``F(ηΠ, ω) = 0`` from `x0` and from its conjugate ``(ηΠ, −ω)`` (for
+    an isotropic BHA a pair is a root of the forward-whirl function at +ω or −ω),
+    then the checks that make the root an onset (or, with ``loses=False``, a
+    crossing that regains stability); returns a `HopfPoint` for the first start
+    that passes them. Everything but the final, differentiable Newton step runs on
+    constants, so derivatives are those of the implicit function."""
+    const = jax.tree_util.tree_map(jax.lax.stop_gradient, (params, rss, inclination, segs))
+    x0 = jax.lax.stop_gradient(x0)
+    segv = params.segments if segs is None else const[3]
+    D0 = _delta(_law_at(const[0], contact, const[1], const[2], const[3], x0[0]), segv, 1j * x0[1])
+    isotropic = _whirl_coupling(D0) <= 1e-10
+    F = _hopf_residual(const[0], contact, *const[1:], isotropic=isotropic)
+    dt = x0.dtype
+    tol = 0.1 * jnp.sqrt(jnp.finfo(dt).eps)
+
+    def value_and_jacobian(x):
+        y = F(x)
+        return y, y
+
+    def body(_, c):
+        x = c[0]
+        J, y = jax.jacfwd(value_and_jacobian, has_aux=True)(x)
+        step = jnp.linalg.solve(J, y)
+        ok = jnp.all(jnp.isfinite(step))
+        return jnp.where(ok, x - step, x), jnp.where(ok, step, jnp.inf), J, y
+
+    def attempt(start):
+        # J and F(x) come from the last iteration (at the iterate before the last,
+        # tiny, step): one trace of the linearisation serves the loop and the checks
+        init = (start, jnp.full((2,), jnp.inf, dt), jnp.eye(2, dtype=dt), jnp.zeros((2,), dt))
+        x, step, J, y = jax.lax.fori_loop(0, iterations, body, init)
+        converged = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.abs(step) <= tol * (1 + jnp.abs(x)))
+        eta, om = x[0], jnp.abs(x[1])
+        # the generator's spectrum at ηΠ*: the pair must be there, on the axis, with
+        # nothing to its right
+        ev = _spectrum_at(const[0], contact, const[1], const[2], const[3], order, jnp.where(eta > 0, eta, 1.0))
+        scale = 1 + om
+        d_pair = jnp.minimum(jnp.abs(ev - 1j * om), jnp.abs(ev + 1j * om))
+        resolved = jnp.min(d_pair) <= 1e4 * jnp.sqrt(jnp.finfo(dt).eps) * scale
+        others = jnp.where((d_pair > 1e4 * jnp.sqrt(jnp.finfo(dt).eps) * scale) & (jnp.abs(ev) > 1e-5), ev.real,
+                           -jnp.inf)
+        rightmost = resolved & (jnp.max(others) <= 1e2 * jnp.sqrt(jnp.finfo(dt).eps) * scale)
+        if bracket is not None:
+            lo, hi = bracket
+            rightmost &= (eta >= lo - (hi - lo)) & (eta <= hi + (hi - lo))
+        # the direction of the crossing: ds/dηΠ = −i ∂D/∂ηΠ / (∂D/∂ω)
+        dD_eta = J[0, 0] + 1j * J[1, 0]
+        dD_om = J[0, 1] + 1j * J[1, 1]
+        ds = jnp.real(-1j * dD_eta / dD_om)
+        direction = jnp.where(loses, ds < 0, ds > 0)
+        status = jnp.where(~converged, 2, jnp.where(eta <= 0, 5, jnp.where(~rightmost, 3,
+                                                                           jnp.where(~direction, 4, 0))))
+        return x, J, jnp.max(jnp.abs(y)), status
+
+    xs, Js, res, status = jax.vmap(attempt)(jnp.stack([x0, x0 * jnp.asarray([1.0, -1.0], dt)]))
+    k = jnp.where(status[0] == 0, 0, jnp.where(status[1] == 0, 1, 0))
+    x, J, res, status = xs[k], Js[k], res[k], status[k]
+    valid = status == 0
+    # implicit-function derivative: one Newton step at the root with live inputs
+    x = jnp.where(valid, x, jnp.asarray([1.0, 1.0], dt))
+    J = jnp.where(valid, J, jnp.eye(2, dtype=dt))
+    Fl = _hopf_residual(params, contact, rss, inclination, segs, isotropic=isotropic)
+    x_out = x - jnp.linalg.solve(J, Fl(x))
+    nan = jnp.asarray(jnp.nan, dt)
+    eta_out = jnp.where(valid, x_out[0], nan)
+    om_out = jnp.where(valid, jnp.abs(x_out[1]), nan)
+    br = jnp.full((2,), jnp.nan, dt) if bracket is None else jnp.where(valid, jnp.stack(bracket), nan)
+    return HopfPoint(eta_out, om_out, 2 * jnp.pi / om_out, res, valid, status.astype(jnp.int32), br)
+
+
+@functools.partial(jax.jit, static_argnames=("contact", "n", "order", "iterations", "rounds", "k"))
+def _onset_scan(params, rss, inclination, segs, eta_range, *, contact, n, order, iterations, rounds=2, k=8):
+    """The onset from a batched abscissa scan over `eta_range` (`n` log-spaced
+    points), narrowing and Newton; also returns the scan (ηΠ grid, abscissa, |Im|)."""
+    const = jax.tree_util.tree_map(jax.lax.stop_gradient, (params, rss, inclination, segs))
+    absc = lambda e: _rightmost(_spectrum_at(const[0], contact, const[1], const[2], const[3], order, e))
+    lo, hi = jax.lax.stop_gradient(eta_range)
+    etas = lo * (hi / lo) ** (jnp.arange(n, dtype=lo.dtype) / (n - 1))
+    a, w = jax.vmap(absc)(etas)
+    found, i = _crossing_index(a, True)
+    br = _narrow(absc, (etas[i], etas[i + 1], a[i], a[i + 1], w[i], w[i + 1]), True, rounds, k)
+    h = _solve_crossing(params, contact, rss, inclination, segs, _bracket_start(br), (br[0], br[1]), True, order,
+                        iterations)
+    nan = jnp.asarray(jnp.nan, lo.dtype)
+    h = h._replace(eta_pi=jnp.where(found, h.eta_pi, nan), omega=jnp.where(found, h.omega, nan),
+                   pitch=jnp.where(found, h.pitch, nan), has_onset=found & h.has_onset,
+                   status=jnp.where(found, h.status, 1).astype(jnp.int32),
+                   bracket=jnp.where(found, h.bracket, nan))
+    return h, (etas, a, w)
+
+
+@functools.partial(jax.jit, static_argnames=("contact", "order", "iterations", "rounds", "k"))
+def _refine_crossing(params, rss, inclination, segs, br, loses, *, contact, order, iterations, rounds=2, k=8):
+    """A crossing from a bracket of the scan (both kinds; see `_crossing_index`)."""
+    const = jax.tree_util.tree_map(jax.lax.stop_gradient, (params, rss, inclination, segs))
+    absc = lambda e: _rightmost(_spectrum_at(const[0], contact, const[1], const[2], const[3], order, e))
+    br = _narrow(absc, tuple(br), loses, rounds, k)
+    return _solve_crossing(params, contact, rss, inclination, segs, _bracket_start(br), (br[0], br[1]), loses,
+                           order, iterations)
+
+
+@functools.partial(jax.jit, static_argnames=("contact", "order", "iterations"))
+def _onset_from_guess(params, rss, inclination, segs, guess, *, contact, order, iterations):
+    return _solve_crossing(params, contact, rss, inclination, segs, guess, None, True, order, iterations)
+
+
+def _check_range(eta_pi_range):
+    v = _values(eta_pi_range)
+    if v is None:
+        return
+    if v.shape != (2,) or not (0 < v[0] < v[1] and np.isfinite(v[1])):
+        raise ValueError(f"eta_pi_range must be (low, high) with 0 < low < high, got {eta_pi_range!r}")
+
+
+def _check_int(name, v, least):
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < least:
+        raise ValueError(f"{name} must be an integer ≥ {least}, got {v!r}")
+    return int(v)
+
+
+def critical_eta_pi(params: Params, contact: str = "ideal", rss=None, *, guess=None, inclination=0.0,
+                    iterations: int = 30, segments=None, eta_pi_range=(0.02, 2.0), n: int = 40,
+                    order: int = 32) -> HopfPoint:
+    """The onset ηΠ*: the largest ηΠ at which stability is lost as ηΠ decreases.
+
+    The same definition as `stability_boundary`'s ``onset`` (and the same
+    numbers): by default the spectral abscissa is scanned on `n` log-spaced ηΠ in
+    `eta_pi_range` (batched, jitted; `order` Chebyshev nodes), the largest
+    loss-of-stability interval narrowed, and Newton's method on
+    ``det Δ(iω; ηΠ) = 0`` started from it. The root is returned only if it is a
+    validated onset (module docstring); otherwise ``eta_pi`` is NaN,
+    ``has_onset`` False and ``status`` says why (`HOPF_STATUS`), e.g. "no_onset"
+    when the BHA is stable (or unstable) across the whole range.
+
+    `guess` = (ηΠ, ω) skips the scan: Newton from there (a fast continuation path
+    when following a curve), with the same checks, so a root with ηΠ ≤ 0, one that
+    is not the rightmost pair, or an unconverged iterate is never returned.
+
+    Jittable and vmappable over every traced parameter (ε, Δ, walk, flip, weight,
+    clearance, tilt limit, the RSS force of ``contact="steady"``, `inclination`,
     and the λ values through `segments`, an array overriding ``params.segments``
-    for ideal and free contact). `guess` = (ηΠ, ω) starts the iteration (the
-    benchmark's crossing by default); continue from a neighbour when sweeping. The
-    ηΠ of `params` is ignored. Multiply `pitch` by ℓ1 for metres. For
-    ``contact="steady"`` the steady state of the constant force `rss` is recomputed
-    at each ηΠ.
+    for ideal and free contact), so a whole ηΠ*(walk) curve is one call (see
+    `onset_curve`); differentiable (implicit function). The ηΠ of `params` is
+    ignored. Multiply `pitch` by ℓ1 for metres. For ``contact="steady"`` the
+    steady state of the constant force `rss` is recomputed at each ηΠ. Compiled
+    once per BHA structure and option set: new values do not recompile.
     """
     _check_contact(contact)
     if contact == "steady" and rss is None:
         raise ValueError('contact="steady" needs rss (the constant RSS force of the steady state)')
     segs = None if segments is None else _segment_values(params, segments, contact)
-
-    def F(x):
-        p = params._replace_unchecked(eta_pi=x[0])
-        tangent = contact_tangent(p, rss, inclination) if contact == "steady" else None
-        d = _det(p, 1j * x[1], contact, inclination, tangent, segs)
-        return jnp.stack([d.real, d.imag])
-
-    def body(_, x):
-        step = jnp.linalg.solve(jax.jacfwd(F)(x), F(x))
-        return jnp.where(jnp.all(jnp.isfinite(step)), x - step, x)
-
-    x = jax.lax.fori_loop(0, iterations, body, jnp.asarray(guess, dtype=jnp.result_type(float)))
-    r = jnp.max(jnp.abs(F(x)))
-    return HopfPoint(x[0], jnp.abs(x[1]), 2 * jnp.pi / jnp.abs(x[1]), r)
-
-
-@functools.partial(jax.jit, static_argnames=("contact", "order"))
-def _abscissa_batch(params, etas, contact, rss, inclination, order):
-    def one(e):
-        p = params._replace_unchecked(eta_pi=e)
-        tangent = contact_tangent(p, rss, inclination) if contact == "steady" else None
-        ev = jnp.linalg.eigvals(generator_matrix(p, contact, inclination=inclination, tangent=tangent, order=order))
-        nonzero = jnp.abs(ev) > 1e-5
-        re = jnp.where(nonzero, ev.real, -jnp.inf)
-        k = jnp.argmax(re)
-        return re[k], jnp.abs(ev[k].imag)
-
-    return jax.vmap(one)(etas)
+    iterations = _check_int("iterations", iterations, 1)
+    order = _check_int("order", order, 4)
+    dt = jnp.result_type(params.eta_pi, float)
+    rss_a = None if rss is None else jnp.asarray(rss, dtype=dt)
+    incl = jnp.asarray(inclination, dtype=dt)
+    if guess is not None:
+        return _onset_from_guess(params, rss_a, incl, segs, jnp.asarray(guess, dtype=dt), contact=contact,
+                                 order=order, iterations=iterations)
+    _check_range(eta_pi_range)
+    n = _check_int("n", n, 2)
+    return _onset_scan(params, rss_a, incl, segs, jnp.asarray(eta_pi_range, dtype=dt), contact=contact, n=n,
+                       order=order, iterations=iterations)[0]
 
 
 class StabilityBoundary(NamedTuple):
@@ -377,11 +763,15 @@ class StabilityBoundary(NamedTuple):
 
     - `onset`: the largest crossing at which stability is lost as ηΠ decreases
       (stable just above it), i.e. the ηΠ* a designer wants to stay above; NaN when
-      there is none in the scanned range (``has_onset`` False).
+      there is none in the scanned range (``has_onset`` False). It is
+      `critical_eta_pi`'s result for the same arguments.
     - `omega`, `pitch`: frequency and pitch 2π/ω (ℓ1) at `onset` (NaN likewise).
-    - `crossings`, `crossing_omega`: every refined crossing in the range, and
-      `loses_stability` (True where the system is unstable just below).
+    - `crossings`, `crossing_omega`: every crossing in the range, and
+      `loses_stability` (True where the system is unstable just below);
+      `refined` (True where Newton converged to a validated crossing; elsewhere
+      the value is the interpolated abscissa zero of the narrowed bracket).
     - `eta_pi`, `abscissa`: the scan (ηΠ grid and max Re s of the non-zero roots).
+    - `status`: `HOPF_STATUS` name of the onset search.
     """
 
     onset: float
@@ -393,58 +783,64 @@ class StabilityBoundary(NamedTuple):
     loses_stability: np.ndarray
     eta_pi: np.ndarray
     abscissa: np.ndarray
+    refined: Any = None
+    status: str = "onset"
 
 
 def stability_boundary(params: Params, contact: str = "ideal", rss=None, *, eta_pi_range=(0.02, 2.0), n: int = 40,
                        inclination=0.0, order: int = 32) -> StabilityBoundary:
-    """Scan the spectral abscissa over ηΠ and locate the Hopf crossings (host side).
+    """Scan the spectral abscissa over ηΠ and locate every Hopf crossing (host side).
 
     The abscissa (max Re s over the non-zero eigenvalues of `generator_matrix`) is
-    evaluated on `n` log-spaced ηΠ in `eta_pi_range`; each sign change is refined
-    by `critical_eta_pi` started there, so no branch is missed within the range
-    (unlike `critical_eta_pi` alone, which follows the branch nearest its guess).
-    ``contact="steady"`` recomputes the steady state of the constant `rss` force
-    at every ηΠ (a stabilizer may be on the wall at one ηΠ and float at another).
+    evaluated on `n` log-spaced ηΠ in `eta_pi_range`; each sign change is narrowed
+    by two batched rounds of the abscissa and refined by Newton, so no branch is
+    missed within the resolution of the scan. The onset is exactly
+    `critical_eta_pi` (same scan, same refinement). ``contact="steady"``
+    recomputes the steady state of the constant `rss` force at every ηΠ (a
+    stabilizer may be on the wall at one ηΠ and float at another).
     """
     _check_contact(contact)
     lo, hi = (float(v) for v in eta_pi_range)
     if not (0 < lo < hi and np.isfinite(hi)):
         raise ValueError(f"eta_pi_range must be 0 < low < high, got {eta_pi_range!r}")
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
-        raise ValueError(f"n must be an integer ≥ 2, got {n!r}")
+    n = _check_int("n", n, 2)
+    order = _check_int("order", order, 4)
     if contact == "steady" and rss is None:
         raise ValueError('contact="steady" needs rss (the constant RSS force of the steady state)')
     with jax.enable_x64(True):
-        etas = np.geomspace(lo, hi, int(n))
         rss_a = None if rss is None else jnp.asarray(rss, dtype=float)
-        a, w = (np.asarray(x) for x in _abscissa_batch(params, jnp.asarray(etas), contact, rss_a,
-                                                         jnp.asarray(inclination, float), int(order)))
-        crossings, omegas, loses = [], [], []
-        for i in np.where(np.sign(a[:-1]) != np.sign(a[1:]))[0]:
-            # the crossing from the linear interpolation of the abscissa, then Newton
-            t = a[i] / (a[i] - a[i + 1])
-            guess = (etas[i] + t * (etas[i + 1] - etas[i]), 0.5 * (w[i] + w[i + 1]))
-            h = _critical_jit(params, contact, rss_a, jnp.asarray(guess), jnp.asarray(inclination, float))
-            e_c, om, res = float(h.eta_pi), float(h.omega), float(h.residual)
-            if not (np.isfinite(e_c) and etas[i] * 0.8 <= e_c <= etas[i + 1] * 1.25 and res < 1e-8):
-                # Newton left the bracket (e.g. a real root crossing): keep the interpolated point
-                e_c, om = float(guess[0]), float(guess[1])
+        incl = jnp.asarray(inclination, float)
+        hop, (etas, a, w) = _onset_scan(params, rss_a, incl, None, jnp.asarray([lo, hi]), contact=contact, n=n,
+                                        order=order, iterations=30)
+        etas, a, w = (np.asarray(x) for x in (etas, a, w))
+        pos = a > 0
+        onset_i = None
+        if bool(hop.has_onset) or int(hop.status) != 1:
+            loss = np.where(pos[:-1] & ~pos[1:] & ~np.isnan(a[1:]))[0]
+            onset_i = int(loss.max()) if loss.size else None
+        crossings, omegas, loses, refined = [], [], [], []
+        for i in np.where((pos[:-1] != pos[1:]) & ~np.isnan(a[:-1]) & ~np.isnan(a[1:]))[0]:
+            lose = bool(pos[i])
+            if i == onset_i:
+                h = hop
+            else:
+                br = jnp.asarray([etas[i], etas[i + 1], a[i], a[i + 1], w[i], w[i + 1]])
+                h = _refine_crossing(params, rss_a, incl, None, br, jnp.asarray(lose), contact=contact, order=order,
+                                     iterations=30)
+            if bool(h.has_onset):
+                e_c, om = float(h.eta_pi), float(h.omega)
+            else:
+                # keep the abscissa's zero (e.g. a real root crossing, which Newton on iω cannot follow)
+                t = a[i] / (a[i] - a[i + 1])
+                e_c, om = float(etas[i] + t * (etas[i + 1] - etas[i])), float(0.5 * (w[i] + w[i + 1]))
             crossings.append(e_c)
             omegas.append(om)
-            loses.append(bool(a[i] > 0 > a[i + 1]))
-    crossings, omegas, loses = np.array(crossings), np.array(omegas), np.array(loses, dtype=bool)
-    if loses.any():
-        k = int(np.argmax(np.where(loses, crossings, -np.inf)))
-        onset, om = crossings[k], omegas[k]
-    else:
-        onset, om = np.nan, np.nan
-    return StabilityBoundary(float(onset), float(om), float(2 * np.pi / om) if om == om and om > 0 else float("nan"),
-                             bool(loses.any()), crossings, omegas, loses, etas, a)
-
-
-@functools.partial(jax.jit, static_argnums=(1,))
-def _critical_jit(params, contact, rss, guess, inclination):
-    return critical_eta_pi(params, contact, rss, guess=guess, inclination=inclination)
+            loses.append(lose)
+            refined.append(bool(h.has_onset))
+    onset, om = float(hop.eta_pi), float(hop.omega)
+    return StabilityBoundary(onset, om, float(2 * np.pi / om) if om == om and om > 0 else float("nan"),
+                             bool(hop.has_onset), np.array(crossings), np.array(omegas), np.array(loses, dtype=bool),
+                             etas, a, np.array(refined, dtype=bool), hop.status_name())
 
 
 def linear_boundaries(params: Params, rss_force, clearances, *, eta_pi_range=(0.02, 2.0), n: int = 40,
@@ -452,16 +848,112 @@ def linear_boundaries(params: Params, rss_force, clearances, *, eta_pi_range=(0.
     """The three linear stability boundaries for an (ηΠ, R̃*) map (host side).
 
     Returns ``{"ideal": ηΠ*, "free": ηΠ*, "steady": (clearances, ηΠ*(R̃*))}``: the
-    onsets of `stability_boundary` (NaN where there is none in range). The steady
-    boundary linearises about the steady state of the constant `rss_force` for
-    each clearance (the same clearance for every non-ideal stabilizer).
-    Ready for `bpm_jax.plot.stability_map(..., boundaries=...)`.
+    onsets of `critical_eta_pi` / `stability_boundary` (NaN where there is none
+    in range). The steady boundary linearises about the steady state of the
+    constant `rss_force` for each clearance (the same clearance for every
+    non-ideal stabilizer), all clearances in one batched call.
     """
     kw = dict(eta_pi_range=eta_pi_range, n=n, inclination=inclination, order=order)
     cl = np.asarray(clearances, dtype=float).ravel()
-    steady = [stability_boundary(params.replace(clearance=float(c)), "steady", rss_force, **kw).onset for c in cl]
+    steady = onset_curve(params, "clearance", cl, contact="steady", rss=rss_force, **kw).eta_pi if cl.size else cl
     return {
         "ideal": stability_boundary(params, "ideal", **kw).onset,
         "free": stability_boundary(params, "free", **kw).onset,
         "steady": (cl, np.asarray(steady)),
     }
+
+
+class OnsetCurve(NamedTuple):
+    """ηΠ* along one parameter (`onset_curve`).
+
+    - `parameter`: the `Params` field varied; `values`: its values (radians for
+      walk and flip, as in `Params`);
+    - `eta_pi`, `omega`, `pitch`: the onset at each value (NaN where none);
+    - `status`: `HOPF_STATUS` names; `contact`: the linearisation used.
+    """
+
+    parameter: str
+    values: np.ndarray
+    eta_pi: np.ndarray
+    omega: np.ndarray
+    pitch: np.ndarray
+    status: np.ndarray
+    contact: str
+
+    @property
+    def degrees(self) -> np.ndarray:
+        """`values` in degrees (for angles)."""
+        return np.degrees(self.values)
+
+
+#: `Params` fields `onset_curve` can vary (every traced leaf but ηΠ itself).
+ONSET_PARAMETERS = ("walk", "flip", "epsilon", "rss_position", "weight", "clearance", "tilt_limit",
+                    "clearance_minor", "clearance_angle")
+
+
+def onset_curve(params: Params, parameter: str, values, *, contact: str = "ideal", rss=None, inclination=0.0,
+                eta_pi_range=(0.02, 2.0), n: int = 40, order: int = 32) -> OnsetCurve:
+    """ηΠ* against one parameter: `critical_eta_pi` vmapped over `values` in one
+    jitted call (host side; values are validated like `Params`).
+
+    The classic picture of directional instability is ``parameter="walk"`` (bit
+    walk makes a BHA more prone to spiraling) or ``"flip"``; any traced `Params`
+    leaf in `ONSET_PARAMETERS` works (a clearance value is applied to every
+    non-ideal stabilizer). Walk and flip values are in radians.
+    """
+    if parameter not in ONSET_PARAMETERS:
+        raise ValueError(f"parameter must be one of {ONSET_PARAMETERS}, got {parameter!r}")
+    vals = np.asarray(values, dtype=float).ravel()
+    if vals.size == 0:
+        raise ValueError("values must not be empty")
+    for v in vals:  # the constructor's checks, value by value
+        params.replace(**{parameter: float(v)})
+    _check_contact(contact)
+    if contact == "steady" and rss is None:
+        raise ValueError('contact="steady" needs rss (the constant RSS force of the steady state)')
+    _check_range(eta_pi_range)
+    n = _check_int("n", n, 2)
+    order = _check_int("order", order, 4)
+    with jax.enable_x64(True):
+        rss_a = None if rss is None else jnp.asarray(rss, dtype=float)
+        # every leaf batched (the varied one with `values`), padded to a power of two:
+        # one compile serves every parameter and nearby numbers of values
+        size = max(8, 1 << int(np.ceil(np.log2(vals.size))))
+        padded = np.concatenate([vals, np.full(size - vals.size, vals[-1])])
+        batch = _batched(params, parameter, jnp.asarray(padded))
+        h = _onset_curve_jit(batch, rss_a, jnp.asarray(inclination, float), jnp.asarray(eta_pi_range, float),
+                             contact=contact, n=n, order=order)
+        h = jax.tree_util.tree_map(lambda x: np.asarray(x)[:vals.size], h)
+    return OnsetCurve(parameter, vals, h.eta_pi, h.omega, h.pitch, np.asarray(HOPF_STATUS)[h.status], contact)
+
+
+def _batched(params: Params, parameter: str, values):
+    """`params` with every leaf given a leading batch axis of ``len(values)`` (the
+    per-stabilizer ones normalised to ``(B, n − 1)``) and `parameter` set to `values`."""
+    B = values.shape[0]
+    m = params.n_nonideal
+    per_stabilizer = ("clearance", "clearance_minor", "clearance_angle")
+    changes = {}
+    for name in ("rss_position", "eta_pi", "epsilon", "walk", "flip", "weight", "tilt_limit") + per_stabilizer:
+        v = getattr(params, name)
+        if name == parameter:
+            v = values
+        if v is None:
+            continue
+        v = jnp.asarray(v, dtype=float)
+        shape = (B, m) if name in per_stabilizer else (B,)
+        if name == parameter and name in per_stabilizer:
+            v = v[:, None]
+        elif name != parameter and name in per_stabilizer:
+            v = jnp.broadcast_to(v, (m,))[None, :]
+        changes[name] = jnp.broadcast_to(v, shape)
+    return params._replace_unchecked(**changes)
+
+
+@functools.partial(jax.jit, static_argnames=("contact", "n", "order"))
+def _onset_curve_jit(batch, rss, inclination, eta_range, *, contact, n, order):
+    def one(p):
+        return _onset_scan(p, rss, inclination, None, eta_range, contact=contact, n=n, order=order,
+                           iterations=30)[0]
+
+    return jax.vmap(one)(batch)

@@ -18,6 +18,7 @@ drifts slowly as the hole inclines).
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -62,41 +63,43 @@ def steady_state(params: Params, rss_force, inclination=0.0, *, iterations: int 
     """Steady curvature and contact state for a constant `rss_force` (2,).
 
     `inclination` (radians) sets the gravity factor sin⟨Θ⟩_(1). Jittable and
-    vmappable; differentiable (the contact solve carries its implicit tangent).
+    vmappable; differentiable (the contact solve carries its implicit tangent, the
+    Newton solve the implicit-function tangent of its root). Compiled once per
+    BHA structure: new values do not recompile.
     """
     dtype = jnp.result_type(params.eta_pi, float)
     f = jnp.asarray(rss_force, dtype=dtype)
-    seg = np.asarray(params.segments)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    mids = jnp.asarray(0.5 * (s[:-1] + s[1:]), dtype=dtype)
-    m = params.n_nonideal
-    C = jnp.asarray(contact_compliance(params.segments), dtype=dtype)
-    Cb = isotropic_compliance(C)
+    return _steady_jit(params, f, jnp.asarray(inclination, dtype), int(iterations), int(ncp_sweeps), int(ncp_polish))
+
+
+@functools.partial(jax.jit, static_argnums=(3, 4, 5))
+def _steady_jit(params, f, inclination, iterations, ncp_sweeps, ncp_polish):
+    dtype = f.dtype
     walls = param_walls(params, dtype)
-    load = jnp.stack([-params.weight * jnp.sin(jnp.asarray(inclination, dtype)), jnp.zeros((), dtype)])
+    load = jnp.stack([-params.weight * jnp.sin(inclination), jnp.zeros((), dtype)])
+    args = (params, f, load, walls)
 
-    def solve(u, with_gauge):
-        kappa, psi = u[:2], u[2:]
-        g = -mids[:, None] * kappa[None, :] - psi[None, :]
-        free = bha_statics(params.segments, g, f, params.rss_position, load, jnp.zeros((m, 2), dtype))
-        F = _solve_walls(free.deflection, C, walls, None, ncp_sweeps, ncp_polish)
-        resp = bha_statics(params.segments, g, f, params.rss_position, load, F)
-        # Θ0 − θ0 = −ψ and dθ0/dξ = κ
-        r_rate = kappa - bit_rate(resp.bit_moment, params.eta_pi, params.epsilon, params.flip)
-        Fg = gauge(resp.bit_force) if with_gauge else jnp.zeros((2,), dtype)
-        r_dir = -psi - (hole_direction(jnp.zeros(2, dtype), resp.bit_force + Fg, params.eta_pi, params.walk))
-        return jnp.concatenate([r_rate * params.eta_pi * params.epsilon, r_dir * params.eta_pi]), (F, free, resp, Fg)
-
-    def gauge(F0):
-        # the cutters carry F0 + F_g (F_g = −G) with the tilt R(ϖ)(F0 + F_g)/ηΠ on |ψ| ≤ ψ*
-        c = rotate(jnp.eye(2, dtype=dtype), params.walk).T / params.eta_pi  # (2, 2) matrix R(ϖ)/ηΠ
-        return single_contact(c @ F0, c, gauge_radius(params.tilt_limit, dtype))
+    def solve(u, with_gauge, args=args):
+        return _residual(u, with_gauge, *args, ncp_sweeps, ncp_polish)
 
     def newton(u, with_gauge):
-        res = lambda v: solve(v, with_gauge)[0]
-        for _ in range(iterations):
-            u = u - jnp.linalg.solve(jax.jacfwd(res)(u), res(u))
-        return u
+        # the iterations run on constants (one loop body to compile, no tangents
+        # through it); the last step, with the live inputs, carries the derivative:
+        # at the root it is the implicit-function tangent −J⁻¹ ∂r/∂θ
+        const = jax.tree_util.tree_map(jax.lax.stop_gradient, args)
+
+        def value_and_jacobian(v):
+            r = solve(v, with_gauge, const)[0]
+            return r, r
+
+        def body(_, c):
+            v = c[0]
+            J, r = jax.jacfwd(value_and_jacobian, has_aux=True)(v)
+            return v - jnp.linalg.solve(J, r), J
+
+        u, J = jax.lax.fori_loop(0, iterations - 1, body, (jax.lax.stop_gradient(u), jnp.eye(4, dtype=dtype)))
+        # J is from the last iteration (at the iterate before u, a converged step away)
+        return u - jnp.linalg.solve(J, solve(u, with_gauge)[0])
 
     u = newton(jnp.zeros((4,), dtype), False)
     if params.has_tilt_limit:
@@ -108,6 +111,33 @@ def steady_state(params: Params, rss_force, inclination=0.0, *, iterations: int 
         scale = jnp.where(r0 > lim, lim / jnp.where(r0 > lim, r0, 1.0), 1.0)
         u = newton(jnp.concatenate([u[:2], psi * scale]), True)
     r, (F, free, resp, Fg) = solve(u, params.has_tilt_limit)
+    Cb = isotropic_compliance(jnp.asarray(contact_compliance(params.segments), dtype=dtype))
     ncp = _residual_walls(free.deflection, Cb, walls, F)
     return SteadyState(u[:2], u[2:], F, resp.deflection, resp.bit_force, resp.bit_moment,
                        jnp.max(jnp.abs(r)), ncp, -Fg)
+
+
+def _residual(u, with_gauge, params, f, load, walls, ncp_sweeps, ncp_polish):
+    """Bit-law residual of the steady state ``u = (κ, ψ)`` (scaled by ηΠε and ηΠ)
+    and the contact solution, statics and gauge force there."""
+    dtype = u.dtype
+    seg = np.asarray(params.segments)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    mids = jnp.asarray(0.5 * (s[:-1] + s[1:]), dtype=dtype)
+    m = params.n_nonideal
+    C = jnp.asarray(contact_compliance(params.segments), dtype=dtype)
+    kappa, psi = u[:2], u[2:]
+    g = -mids[:, None] * kappa[None, :] - psi[None, :]
+    free = bha_statics(params.segments, g, f, params.rss_position, load, jnp.zeros((m, 2), dtype))
+    F = _solve_walls(free.deflection, C, walls, None, ncp_sweeps, ncp_polish)
+    resp = bha_statics(params.segments, g, f, params.rss_position, load, F)
+    # Θ0 − θ0 = −ψ and dθ0/dξ = κ
+    r_rate = kappa - bit_rate(resp.bit_moment, params.eta_pi, params.epsilon, params.flip)
+    if with_gauge:
+        # the cutters carry F0 + F_g (F_g = −G) with the tilt R(ϖ)(F0 + F_g)/ηΠ on |ψ| ≤ ψ*
+        c = rotate(jnp.eye(2, dtype=dtype), params.walk).T / params.eta_pi  # (2, 2) matrix R(ϖ)/ηΠ
+        Fg = single_contact(c @ resp.bit_force, c, gauge_radius(params.tilt_limit, dtype))
+    else:
+        Fg = jnp.zeros((2,), dtype)
+    r_dir = -psi - (hole_direction(jnp.zeros(2, dtype), resp.bit_force + Fg, params.eta_pi, params.walk))
+    return jnp.concatenate([r_rate * params.eta_pi * params.epsilon, r_dir * params.eta_pi]), (F, free, resp, Fg)

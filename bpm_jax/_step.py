@@ -292,29 +292,52 @@ def _model(params: Params, grid: Grid, dtype, smoothing=None, profile=None) -> _
     hg = grid.h * rk.GAMMA
     Minv = jnp.linalg.inv(jnp.eye(4, dtype=dtype) - hg * A)
     QMinv = jnp.einsum("iak,kl->ial", Q, Minv)
-    if grid.gauge:
-        # the tilt couples to the wall forces (through F0) but not back: a block
-        # lower-triangular static compliance, (i, j, a, b) = ∂offset_ia/∂F_jb
-        C_static = jax.jacfwd(defl, 1)(z4, zf, zs).transpose(0, 2, 1, 3)
-        clearance = jnp.concatenate([params.clearances().astype(dtype),
-                                     gauge_radius(params.tilt_limit, dtype)[None]])
-    else:
-        C_static = isotropic_compliance(jnp.asarray(contact_compliance(params.segments), dtype=dtype))
-        clearance = params.clearances().astype(dtype)
+    C_static, (_, axes, angle) = static_contact(params, dtype, grid.gauge)
+    clearance = _gauge_clearance(params, dtype, grid.gauge)
     C_stage = C_static + hg * jnp.einsum("ial,ljb->ijab", QMinv, B)
     if smoothing is not None:
         smoothing = jnp.asarray(smoothing, dtype=dtype)
-    axes = angle = None
-    if params.has_ellipse and profile is None:
-        _, axes, angle = param_walls(params, dtype)
-        axes, angle = _with_gauge_row(grid, axes, angle, clearance)
+    if profile is not None:  # walls along depth (`_walls`)
+        axes = angle = None
     return _Model(A, B, a_sigma, Q, q_sigma, Minv, QMinv, C_static, C_stage, clearance, smoothing, axes, angle,
                   profile)
 
 
-def _with_gauge_row(grid: Grid, axes, angle, clearance):
+def _gauge_clearance(params: Params, dtype, gauge: bool):
+    """Radii of the contact rows: the stabilizers' clearances, then ψ* for the gauge."""
+    clearance = params.clearances().astype(dtype)
+    if gauge:
+        clearance = jnp.concatenate([clearance, gauge_radius(params.tilt_limit, dtype)[None]])
+    return clearance
+
+
+def static_contact(params: Params, dtype, gauge: bool):
+    """The static contact problem of the rows (non-ideal stabilizers, then the bit
+    gauge when `gauge`): compliance blocks ``(mt, mt, 2, 2)`` with ``(i, j, a, b) =
+    ∂offset_ia/∂F_jb`` and the walls (as `_walls` returns them).
+
+    Without the gauge the compliance is the isotropic beam compliance. With it the
+    tilt couples to the wall forces (through F0) but not back: a block
+    lower-triangular compliance whose gauge block is R(ϖ)/ηΠ.
+    """
+    clearance = _gauge_clearance(params, dtype, gauge)
+    if gauge:
+        n = params.n_stabilizers
+        z4, zc, zr = jnp.zeros((4,), dtype), jnp.zeros((n, 2), dtype), jnp.zeros((2,), dtype)
+        defl = lambda fc: _evaluate(params, z4, fc, zr, zc, zc, zr)[4]
+        C_static = jax.jacfwd(defl)(jnp.zeros((params.n_nonideal + 1, 2), dtype)).transpose(0, 2, 1, 3)
+    else:
+        C_static = isotropic_compliance(jnp.asarray(contact_compliance(params.segments), dtype=dtype))
+    if params.has_ellipse:
+        _, axes, angle = param_walls(params, dtype)
+        axes, angle = _with_gauge_row(gauge, axes, angle, clearance)
+        return C_static, (None, axes, angle)
+    return C_static, (clearance, None, None)
+
+
+def _with_gauge_row(gauge: bool, axes, angle, clearance):
     """Append the bit gauge's disc (a circle of radius ψ*) to elliptical walls."""
-    if not grid.gauge:
+    if not gauge:
         return axes, angle
     r = clearance[-1]
     return (jnp.concatenate([axes, jnp.stack([r, r])[None, :]], axis=0),
@@ -330,7 +353,7 @@ def _walls(grid: Grid, model: _Model, xi):
     pos = np.cumsum(grid.segments)[:-1]
     axes, angle = stabilizer_clearances(model.profile, xi, pos.astype(model.clearance.dtype))
     axes, angle = axes.astype(model.clearance.dtype), angle.astype(model.clearance.dtype)
-    return (None,) + _with_gauge_row(grid, axes, angle, model.clearance)
+    return (None,) + _with_gauge_row(grid.gauge, axes, angle, model.clearance)
 
 
 def param_walls(params: Params, dtype):

@@ -12,7 +12,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-__all__ = ["step_response", "stability_map", "well_path", "planning", "spiral", "lateral_deviation"]
+__all__ = ["step_response", "stability_map", "well_path", "planning", "spiral", "lateral_deviation", "onset_curve"]
 
 
 def _axes(ax, n, figsize, **kw):
@@ -271,4 +271,46 @@ def spiral(traj, *, start: float | None = None, stop: float | None = None, scale
     ae.grid(alpha=0.3)
     if label:
         ae.legend(fontsize=8)
+    return fig
+
+
+_ANGLES = ("walk", "flip", "clearance_angle")
+_LABELS = {"walk": "bit walk ϖ [°]", "flip": "bit flip ς [°]", "epsilon": "ε = χ/η", "rss_position": "Δ",
+           "weight": "w̃", "clearance": "clearance R̃*", "tilt_limit": "tilt limit ψ* [rad]",
+           "clearance_minor": "minor semi-axis b̃", "clearance_angle": "ellipse angle [°]"}
+
+
+def onset_curve(curves, *, ax=None, pitch: bool = True, labels: Sequence[str] | None = None):
+    """ηΠ* against a parameter (the classic directional-instability picture).
+
+    `curves`: one `OnsetCurve` (from `bpm_jax.onset_curve`) or a sequence of them
+    (e.g. against walk and against flip, drawn on the same axes when they vary the
+    same kind of quantity). Above a curve the BHA is linearly stable; below it the
+    borehole ripples or spirals. With `pitch`, a second panel shows the pitch 2π/ω
+    (units of ℓ1) of the neutral oscillation at the onset. Angles are drawn in
+    degrees. Values without an onset in the scanned range are gaps. `ax`: one or
+    two Axes.
+    """
+    curves = [curves] if hasattr(curves, "eta_pi") else list(curves)
+    if not curves:
+        raise ValueError("onset_curve needs at least one OnsetCurve")
+    fig, axes = _axes(ax, 2 if pitch else 1, (11, 4) if pitch else (6, 4))
+    labels = list(labels) if labels is not None else [
+        f"against {c.parameter} ({c.contact})" for c in curves]
+    for c, lab in zip(curves, labels):
+        x = c.degrees if c.parameter in _ANGLES else np.asarray(c.values)
+        (line,) = axes[0].plot(x, c.eta_pi, "o-", ms=3, label=lab)
+        axes[0].fill_between(x, 0, c.eta_pi, color=line.get_color(), alpha=0.08)
+        if pitch:
+            axes[1].plot(x, c.pitch, "o-", ms=3, color=line.get_color(), label=lab)
+    names = {c.parameter for c in curves}
+    xlabel = _LABELS.get(curves[0].parameter, curves[0].parameter) if len(names) == 1 else "angle [°]"
+    axes[0].set_ylabel("onset ηΠ*  (unstable below)")
+    axes[0].set_ylim(bottom=0)
+    if pitch:
+        axes[1].set_ylabel("pitch 2π/ω at the onset [ℓ1]")
+    for a in axes:
+        a.set_xlabel(xlabel)
+        a.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
     return fig

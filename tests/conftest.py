@@ -1,4 +1,21 @@
-import jax
+import os
+import shutil
+import tempfile
+
+# One persistent compilation cache for the whole run, created fresh (cold) by the
+# first process: test modules (whose in-memory executables are dropped after each
+# module, below), pytest-xdist workers, CLI subprocesses and notebook kernels inherit
+# the variables and reuse what another process has compiled. Set before JAX is
+# imported, which reads them as its defaults.
+_OWN_CACHE = "JAX_COMPILATION_CACHE_DIR" not in os.environ
+if _OWN_CACHE:
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="bpm-jax-test-cache-")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.05")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
+# LAPACK calls here are tiny (≤ 260²): BLAS threads only contend with the other worker
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import jax  # noqa: E402
 
 # Tight comparisons need float64; the library itself never flips this flag.
 jax.config.update("jax_enable_x64", True)
@@ -13,7 +30,14 @@ def _release_compiled_code():
     Every XLA:CPU executable keeps memory mappings for its code; a single process
     compiling the whole suite's programs exceeds the kernel's mapping limit
     (vm.max_map_count, 65530 by default) and LLVM then crashes inside a compile.
-    Modules share few programs, so clearing costs little.
+    Modules share few programs, and the persistent cache above brings back those
+    they do share without compiling them again.
     """
     yield
     jax.clear_caches()
+
+
+def pytest_sessionfinish(session, exitstatus):
+    # the controller (not an xdist worker) removes the cache it created
+    if _OWN_CACHE and not hasattr(session.config, "workerinput"):
+        shutil.rmtree(os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)

@@ -119,3 +119,39 @@ def test_spiraling_scenario_run_and_limit_cycle_sweep(tmp_path):
     bad = _edit(tmp_path, "benchmark_step.toml", "clearance = 0.01\n", "clearance = 0.01\nclearance_minor = 0.02\n")
     with pytest.raises(ScenarioError, match="clearance_minor"):
         load_scenario(bad)
+
+
+def test_stability_command_writes_onset_curves(tmp_path, capsys):
+    p = _edit(tmp_path, "benchmark_step.toml", "walk_deg = { start = -30.0, stop = 30.0, num = 13 }",
+              "walk_deg = [-20.0, 0.0, 20.0]")
+    assert main(["stability", str(p), "--out", str(tmp_path / "s")]) == 0
+    assert "ηΠ*(walk)" in capsys.readouterr().out
+    rows = _rows(tmp_path / "s" / "onset_curves.csv")
+    assert [r["parameter"] for r in rows].count("walk") == 3 and [r["parameter"] for r in rows].count("flip") == 13
+    sc = load_scenario(p)
+    for r in rows[::4]:
+        q = sc.params.replace(**{r["parameter"]: float(r["value"])})
+        assert float(r["eta_pi_critical"]) == pytest.approx(float(bpm.critical_eta_pi(q).eta_pi), rel=1e-9)
+        assert r["status"] == "onset"
+    assert (tmp_path / "s" / "onset_curves.png").stat().st_size > 1000
+    # the steady-contact linearisation about the scenario's final RSS force
+    p2 = _edit(tmp_path, "benchmark_step.toml", "flip_deg = { start = -30.0, stop = 30.0, num = 13 }",
+               "flip_deg = [10.0]\nwalk = [0.1]\nforce = [0.02, 0.005]")
+    p2.write_text(p2.read_text().replace("walk_deg = { start = -30.0, stop = 30.0, num = 13 }\n", ""))
+    assert main(["stability", str(p2), "--out", str(tmp_path / "t"), "--contact", "steady"]) == 0
+    rows = _rows(tmp_path / "t" / "onset_curves.csv")
+    sc2 = load_scenario(p2)
+    q = sc2.params.replace(walk=0.1)
+    assert float(rows[1]["eta_pi_critical"]) == pytest.approx(
+        float(bpm.critical_eta_pi(q, "steady", (0.02, 0.005)).eta_pi), rel=1e-9)
+
+
+@pytest.mark.parametrize("old, new, match", [
+    ('contact = "ideal"', 'contact = "sticky"', r"\[stability\] contact"),
+    ("walk_deg = { start = -30.0, stop = 30.0, num = 13 }", "walk_deg = [100.0]", r"\[stability\] walk_deg"),
+    ('contact = "ideal"', 'contact = "ideal"\nn = 1', r"\[stability\] n"),
+    ('contact = "ideal"', 'contact = "ideal"\nwobble = 1', r"\[stability\] wobble: unknown key"),
+])
+def test_bad_stability_tables_name_the_key(tmp_path, old, new, match):
+    with pytest.raises(ScenarioError, match=match):
+        load_scenario(_edit(tmp_path, "benchmark_step.toml", old, new))

@@ -68,3 +68,17 @@ def test_lateral_deviation_and_spiral_of_a_known_helix():
     plt.close(fig)
     with pytest.raises(ValueError, match="fewer than 4"):
         bpm.plot.lateral_deviation(tr, start=39.9999)
+
+
+def test_onset_curve_figure_draws_the_curves_in_degrees():
+    walks = np.radians([-20.0, 0.0, 20.0])
+    c = bpm.onset_curve(bench(weight=0.0), "walk", walks)
+    fig = bpm.plot.onset_curve([c, c._replace(parameter="flip")], labels=["walk", "flip"])
+    assert len(fig.axes) == 2
+    np.testing.assert_allclose(fig.axes[0].lines[0].get_xdata(), [-20.0, 0.0, 20.0])
+    np.testing.assert_allclose(fig.axes[0].lines[0].get_ydata(), c.eta_pi)
+    np.testing.assert_allclose(fig.axes[1].lines[0].get_ydata(), c.pitch)
+    assert bpm.plot.onset_curve(c, pitch=False).axes[0].get_ylabel().startswith("onset")
+    with pytest.raises(ValueError, match="at least one"):
+        bpm.plot.onset_curve([])
+    plt.close("all")
