@@ -162,16 +162,19 @@ class Params:
                 "segment lengths by the bit-to-first-stabilizer distance"
             )
         object.__setattr__(self, "segments", tuple(float(s) for s in segs))
+        # validate what the user wrote (a Python 0.1 stays 0.1 in messages, even when
+        # the leaves are stored in float32)
+        given = {name: getattr(self, name) for name in _LEAF_NAMES}
         for name in _LEAF_NAMES:
             object.__setattr__(self, name, _as_leaf(getattr(self, name)))
-        self._check()
+        self._check(given)
 
     # -- validation of concrete values -------------------------------------------------
-    def _check(self) -> None:
+    def _check(self, given) -> None:
         m = len(self.segments) - 1
 
         def scalar(name):
-            v = _values(getattr(self, name))
+            v = _values(given[name])
             if v is None:
                 return None
             # a leading batch shape is allowed (for vmap over a batched Params); every
@@ -196,7 +199,7 @@ class Params:
         w = scalar("weight")
         if w is not None and np.any(w < 0):
             raise ValueError(f"weight w̃ = {w.tolist()!r} must be ≥ 0")
-        c = _values(self.clearance)
+        c = _values(given["clearance"])
         if c is not None:
             if m == 0:
                 if c.size != 0:
@@ -217,7 +220,7 @@ class Params:
                 if np.any(c < 0):
                     raise ValueError(f"clearance R̃* must be ≥ 0, got {c.tolist()}")
 
-        b = _values(self.clearance_minor)
+        b = _values(given["clearance_minor"])
         if b is not None:
             if m == 0:
                 raise ValueError("clearance_minor given, but the BHA has no non-ideal stabilizer")
@@ -230,13 +233,13 @@ class Params:
                 raise ValueError(
                     f"clearance_minor b = {b.tolist()!r} must not exceed clearance a = {c.tolist()!r} (the major "
                     "semi-axis); swap them and add π/2 to clearance_angle")
-        ang = _values(self.clearance_angle)
+        ang = _values(given["clearance_angle"])
         if ang is not None:
             if m == 0:
                 raise ValueError("clearance_angle given, but the BHA has no non-ideal stabilizer")
             if not (ang.ndim == 0 or ang.shape[-1] == m) or not np.all(np.isfinite(ang)):
                 raise ValueError(f"clearance_angle must be finite, a scalar or {m} values, got {ang.tolist()!r}")
-        t = _values(self.tilt_limit)
+        t = _values(given["tilt_limit"])
         if t is not None and not np.all(t >= 0):  # NaN fails too
             raise ValueError(
                 f"tilt_limit ψ* = {t.tolist()!r} rad must be ≥ 0 (None, the default, or inf: no saturation)"

@@ -155,3 +155,21 @@ def test_stability_command_writes_onset_curves(tmp_path, capsys):
 def test_bad_stability_tables_name_the_key(tmp_path, old, new, match):
     with pytest.raises(ScenarioError, match=match):
         load_scenario(_edit(tmp_path, "benchmark_step.toml", old, new))
+
+
+def test_error_messages_quote_the_value_written(tmp_path):
+    # the CLI validates a scenario before switching JAX to float64: the message must
+    # still show the number in the file, not its float32 rounding
+    import subprocess
+    import sys
+
+    p = _edit(tmp_path, "benchmark_step.toml", "epsilon = 0.1", "epsilon = -0.1")
+    proc = subprocess.run([sys.executable, "-m", "bpm_jax", "run", str(p)], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 2
+    assert "epsilon ε = -0.1 must be > 0" in proc.stderr, proc.stderr
+    import jax
+
+    with jax.enable_x64(False):
+        with pytest.raises(ValueError, match=r"walk = 1\.6 rad"):
+            bpm.Params(segments=(1.0, 1.0), walk=1.6, clearance=0.0)
