@@ -535,6 +535,13 @@ def _whirl_coupling(D):
     return jnp.max(jnp.abs(E.T @ D @ E)) / jnp.max(jnp.abs(D))
 
 
+def _abscissa_fn(params, contact, rss, inclination, segs, order):
+    """ηΠ ↦ (spectral abscissa, |Im| there), on constants (no derivative flows
+    through the scan; the onset's comes from the implicit function)."""
+    const = jax.tree_util.tree_map(jax.lax.stop_gradient, (params, rss, inclination, segs))
+    return lambda eta: _rightmost(_spectrum_at(const[0], contact, *const[1:], order, eta))
+
+
 def _hopf_residual(params, contact, rss, inclination, segs, isotropic=False):
     """``F(ηΠ, ω) = (Re, Im) det Δ(iω; ηΠ)`` (the steady state is recomputed at each ηΠ).
 
@@ -667,8 +674,7 @@ def _solve_crossing(params, contact, rss, inclination, segs, x0, bracket, loses,
 def _onset_scan(params, rss, inclination, segs, eta_range, *, contact, n, order, iterations, rounds=2, k=8):
     """The onset from a batched abscissa scan over `eta_range` (`n` log-spaced
     points), narrowing and Newton; also returns the scan (ηΠ grid, abscissa, |Im|)."""
-    const = jax.tree_util.tree_map(jax.lax.stop_gradient, (params, rss, inclination, segs))
-    absc = lambda e: _rightmost(_spectrum_at(const[0], contact, const[1], const[2], const[3], order, e))
+    absc = _abscissa_fn(params, contact, rss, inclination, segs, order)
     lo, hi = jax.lax.stop_gradient(eta_range)
     etas = lo * (hi / lo) ** (jnp.arange(n, dtype=lo.dtype) / (n - 1))
     a, w = jax.vmap(absc)(etas)
@@ -687,8 +693,7 @@ def _onset_scan(params, rss, inclination, segs, eta_range, *, contact, n, order,
 @functools.partial(jax.jit, static_argnames=("contact", "order", "iterations", "rounds", "k"))
 def _refine_crossing(params, rss, inclination, segs, br, loses, *, contact, order, iterations, rounds=2, k=8):
     """A crossing from a bracket of the scan (both kinds; see `_crossing_index`)."""
-    const = jax.tree_util.tree_map(jax.lax.stop_gradient, (params, rss, inclination, segs))
-    absc = lambda e: _rightmost(_spectrum_at(const[0], contact, const[1], const[2], const[3], order, e))
+    absc = _abscissa_fn(params, contact, rss, inclination, segs, order)
     br = _narrow(absc, tuple(br), loses, rounds, k)
     return _solve_crossing(params, contact, rss, inclination, segs, _bracket_start(br), (br[0], br[1]), loses,
                            order, iterations)
@@ -800,9 +805,8 @@ def stability_boundary(params: Params, contact: str = "ideal", rss=None, *, eta_
     stabilizer may be on the wall at one ηΠ and float at another).
     """
     _check_contact(contact)
+    _check_range(eta_pi_range)
     lo, hi = (float(v) for v in eta_pi_range)
-    if not (0 < lo < hi and np.isfinite(hi)):
-        raise ValueError(f"eta_pi_range must be 0 < low < high, got {eta_pi_range!r}")
     n = _check_int("n", n, 2)
     order = _check_int("order", order, 4)
     if contact == "steady" and rss is None:
