@@ -174,10 +174,8 @@ def _stability(sc, out: Path, contact=None) -> list[Path]:
 
     opts = dict(sc.stability)
     contact = contact or opts["contact"]
-    force = opts["force"]
-    if contact == "steady" and force is None:
-        force = tuple(float(f) for f in np.asarray(sc.rss.forces)[-1])
-    curves = [onset_curve(sc.params, name, vals, contact=contact, rss=force if contact == "steady" else None,
+    force = opts["force"] if contact == "steady" else None
+    curves = [onset_curve(sc.params, name, vals, contact=contact, rss=force,
                           eta_pi_range=opts["eta_pi_range"], n=opts["n"])
               for name, vals in opts["curves"].items()]
     rows = []

@@ -375,7 +375,7 @@ def _stability(t, params, rss, scales):
         force = _numbers(t["force"], "[stability] force")
     if force is not None and force.shape != (2,):
         raise ScenarioError(f"[stability] force: expected [f2, f3], got shape {force.shape}")
-    if contact == "steady" and force is None:
+    if force is None:  # for the steady contact (also when --contact asks for it)
         force = np.asarray(rss.forces)[-1]  # the schedule's last (final) force
     rng = _numbers(t.get("eta_pi_range", [0.02, 2.0]), "[stability] eta_pi_range")
     if rng.shape != (2,) or not 0 < rng[0] < rng[1]:
@@ -383,7 +383,7 @@ def _stability(t, params, rss, scales):
     n = t.get("n", 40)
     if isinstance(n, bool) or not isinstance(n, int) or n < 2:
         raise ScenarioError(f"[stability] n: expected an integer ≥ 2, got {n!r}")
-    return dict(curves=curves, contact=contact, force=None if force is None else tuple(float(f) for f in force),
+    return dict(curves=curves, contact=contact, force=tuple(float(f) for f in force),
                 eta_pi_range=(float(rng[0]), float(rng[1])), n=n)
 
 
