@@ -38,7 +38,7 @@ class Case:
     step_at: float = 1.0
     force: tuple = (2e-2, 0.0)
 
-    def replace(self, **kw) -> "Case":
+    def replace(self, **kw) -> Case:
         return dataclasses.replace(self, **kw)
 
     def params(self, dtype=None):

@@ -19,9 +19,9 @@ import math
 
 import numpy as np
 
+from bpm_jax._integrator import GAMMA
 from bpm_jax._integrator import A as RK_A
 from bpm_jax._integrator import C as RK_C
-from bpm_jax._integrator import GAMMA
 
 from ._npmodel import Case, Statics, contact_single
 

@@ -6,6 +6,10 @@ bit-tilt saturation (`Params.tilt_limit`), elliptical clearances and clearance
 profiles along depth, and exact 3D kinematics (``simulate(kinematics="exact")``).
 """
 
+from . import contact as contact
+from . import internal as internal
+from . import kinematics as kinematics
+from . import plot as plot
 from ._actuation import RssSchedule as RssSchedule
 from ._actuation import per_step_forces as per_step_forces
 from ._actuation import rss_constant as rss_constant
@@ -18,13 +22,6 @@ from ._bha import green as green
 from ._bit import bit_rate as bit_rate
 from ._bit import hole_direction as hole_direction
 from ._bit import rotate as rotate
-from ._contact import contact_residual as contact_residual
-from ._contact import smooth_single_contact as smooth_single_contact
-from ._contact import single_contact as single_contact
-from ._contact import solve_contact as solve_contact
-from ._ellipse import ellipse_contact_residual as ellipse_contact_residual
-from ._ellipse import project_ellipse as project_ellipse
-from ._ellipse import solve_contact_ellipse as solve_contact_ellipse
 from ._exact import ExactState as ExactState
 from ._exact import ExactStepOutput as ExactStepOutput
 from ._exact import ExactTrajectory as ExactTrajectory
@@ -32,7 +29,6 @@ from ._exact import exact_step as exact_step
 from ._exact import high_side_toolface as high_side_toolface
 from ._exact import init_exact_state as init_exact_state
 from ._exact import initial_frame as initial_frame
-from ._exact import simulate_exact as simulate_exact
 from ._inverse import DirectionRecord as DirectionRecord
 from ._inverse import FitResult as FitResult
 from ._inverse import PlanResult as PlanResult
@@ -45,9 +41,11 @@ from ._profile import stabilizer_clearances as stabilizer_clearances
 from ._rollout import DEFAULT_STEPS_PER_UNIT as DEFAULT_STEPS_PER_UNIT
 from ._rollout import Trajectory as Trajectory
 from ._rollout import simulate as simulate
+from ._rollout import simulate_exact as simulate_exact
 from ._stability import HOPF_STATUS as HOPF_STATUS
 from ._stability import HopfPoint as HopfPoint
 from ._stability import OnsetCurve as OnsetCurve
+from ._stability import StabilityBoundary as StabilityBoundary
 from ._stability import StabilityResult as StabilityResult
 from ._stability import characteristic_matrix as characteristic_matrix
 from ._stability import contact_tangent as contact_tangent
@@ -56,11 +54,14 @@ from ._stability import generator_matrix as generator_matrix
 from ._stability import linear_boundaries as linear_boundaries
 from ._stability import linear_stability as linear_stability
 from ._stability import onset_curve as onset_curve
-from ._stability import StabilityBoundary as StabilityBoundary
 from ._stability import stability_boundary as stability_boundary
 from ._steady import SteadyState as SteadyState
 from ._steady import steady_state as steady_state
 from ._step import State as State
+from ._step import StepOutput as StepOutput
+from ._step import init_state as init_state
+from ._step import observe as observe
+from ._step import step as step
 from ._survey import MinimumCurvature as MinimumCurvature
 from ._survey import Survey as Survey
 from ._survey import WellPath as WellPath
@@ -78,16 +79,17 @@ from ._survey import write_survey_csv as write_survey_csv
 from ._sweep import STATUS as STATUS
 from ._sweep import SweepResult as SweepResult
 from ._sweep import sweep as sweep
-from ._step import StepOutput as StepOutput
-from ._step import init_state as init_state
-from ._step import observe as observe
-from ._step import step as step
-
 from ._units import FieldTrajectory as FieldTrajectory
 from ._units import ScaledSetup as ScaledSetup
 from ._units import Scales as Scales
 from ._units import from_physical as from_physical
 from ._units import to_field as to_field
-from . import plot as plot
+from .contact import contact_residual as contact_residual
+from .contact import ellipse_contact_residual as ellipse_contact_residual
+from .contact import project_ellipse as project_ellipse
+from .contact import single_contact as single_contact
+from .contact import smooth_single_contact as smooth_single_contact
+from .contact import solve_contact as solve_contact
+from .contact import solve_contact_ellipse as solve_contact_ellipse
 
 __version__ = "0.1.0"

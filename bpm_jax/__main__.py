@@ -21,6 +21,7 @@ import argparse
 import os
 import sys
 from pathlib import Path
+from typing import Any
 
 from ._demo import _write_csv
 
@@ -158,7 +159,8 @@ def _sweep(sc, out: Path, quiet: bool) -> list[Path]:
     counts = {s: int(np.sum(res.status_names() == s)) for s in ("settled", "decaying", "bounded", "growing", "blew_up")}
     import jax
 
-    print(f"{sc.title}: {int(np.prod(res.shape))} cases on {len(jax.devices())} device(s); " + ", ".join(f"{k} {v}" for k, v in counts.items()))
+    summary = ", ".join(f"{k} {v}" for k, v in counts.items())
+    print(f"{sc.title}: {int(np.prod(res.shape))} cases on {len(jax.devices())} device(s); " + summary)
     return written
 
 
@@ -223,7 +225,7 @@ def main(argv=None) -> int:
             jax.config.update("jax_enable_x64", True)
         from ._demo import run_demo
 
-        kw = dict(length=4.0, map_shape=(4, 3), map_boundary_points=2) if args.quick else {}
+        kw: dict[str, Any] = dict(length=4.0, map_shape=(4, 3), map_boundary_points=2) if args.quick else {}
         paths = run_demo(args.out, steps_per_unit=args.steps_per_unit, **kw)
     else:
         from ._scenario import ScenarioError, load_scenario

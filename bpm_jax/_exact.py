@@ -77,7 +77,6 @@ so high-side/right-side components are ``rotate(v, τ)``.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 from typing import Any, NamedTuple
 
@@ -86,14 +85,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _integrator as rk
-from ._actuation import per_step_forces
 from ._bit import rotate
-from ._contact import CONTACT_NAME, check_smoothing
 from ._delay import constant_history, read_rows, write_row
+from ._options import _check_inputs
 from ._params import Params, _values
-from ._rollout import DEFAULT_STEPS_PER_UNIT, _check_inputs, _check_walls, _chunk_size, _n_steps, _scan_steps
-from ._step import Grid, _as_direction, _kahan_add, _lateral_stages, _model, _Model, make_grid
+from ._step import Grid, _as_direction, _kahan_add, _lateral_stages, _Model, _model, make_grid
 from ._survey import WellPath, direction_to_tangent, tangent_to_angles
+from .contact import CONTACT_NAME, check_smoothing
 
 __all__ = [
     "ExactState",
@@ -101,7 +99,6 @@ __all__ = [
     "ExactTrajectory",
     "init_exact_state",
     "exact_step",
-    "simulate_exact",
     "initial_frame",
     "high_side_toolface",
 ]
@@ -360,11 +357,11 @@ def _exact_step_core(grid: Grid, high_side: bool, params: Params, model: _Model,
     # -- lift the step back to 3D --------------------------------------------------------
     h = grid.h
     axial_rates = [_safe_sqrt(1.0 - jnp.sum(k[2:] ** 2)) for k in ks]  # T·u at the stages
-    partial = []
+    stage_partials = []
     for i in (1, 2, 3):
         axial = h * sum(rk.A[i, j] * axial_rates[j] for j in range(i + 1))
-        partial.append(ds[i][2:] @ frame[1:] + axial * frame[0])
-    partial = jnp.stack(partial)  # (3, 3) at c = c2, c3, 1
+        stage_partials.append(ds[i][2:] @ frame[1:] + axial * frame[0])
+    partial = jnp.stack(stage_partials)  # (3, 3) at c = c2, c3, 1
     step_integral = partial[-1]
     seg = np.asarray(params.segments)
     whole = rows[:, 2, :]
@@ -474,6 +471,21 @@ class ExactTrajectory:
         """The path as a `bpm_jax.WellPath` (md, north, east, tvd, tangent), lengths × `unit`."""
         return WellPath(self.xi * unit, self.north * unit, self.east * unit, self.tvd * unit, self.hole_tangent)
 
+    def _check_azimuth0(self, azimuth0_deg):
+        az = _values(azimuth0_deg)
+        if az is not None and float(az) != 0.0:
+            raise ValueError("an exact-kinematics trajectory has true azimuths: set initial_azimuth when "
+                             "simulating instead of azimuth0_deg here")
+
+    def _centreline(self, unit, azimuth0_deg, start) -> WellPath:
+        # the exact integrated position; its azimuths are true ones already
+        self._check_azimuth0(azimuth0_deg)
+        wp = self.well_path(unit)
+        return wp._replace(north=wp.north + start[0], east=wp.east + start[1], tvd=wp.tvd + start[2])
+
+    def _bit_tangent(self, azimuth0):
+        return self.bit_axis
+
 
 def _check_exact_inputs(rss, initial_inclination, initial_bit_inclination, initial_azimuth, dtype):
     """Concrete-value checks (Python side; traced values pass)."""
@@ -500,82 +512,8 @@ def _check_exact_inputs(rss, initial_inclination, initial_bit_inclination, initi
     return init
 
 
-def simulate_exact(
-    params: Params,
-    rss,
-    length: float,
-    steps_per_unit: int = DEFAULT_STEPS_PER_UNIT,
-    *,
-    initial_inclination=0.0,
-    initial_azimuth=0.0,
-    initial_bit_inclination=None,
-    ncp_sweeps: int = 2,
-    ncp_polish: int = 10,
-    checkpoint: int | bool | None = None,
-    contact_smoothing=None,
-    rss_frame: str = "transported",
-    clearance_profile=None,
-) -> ExactTrajectory:
-    """Simulate the hole from ξ = 0 to `length` with exact (3-vector) directions.
-
-    Same model and arguments as `simulate` (see it for `rss`, `length`,
-    `steps_per_unit`, `ncp_sweeps`, `ncp_polish`, `checkpoint`,
-    `contact_smoothing`, `clearance_profile`), with the kinematics of this module: no azimuth, no
-    singularity at vertical, and the well path integrated exactly.
-
-    **Arguments** (differences from `simulate`):
-
-    - `rss`: forces as in `simulate`; each ``(2,)`` force is in the **transported
-      lateral frame** (module docstring): for a vertical start plane 2 points to
-      `initial_azimuth` and plane 3 90° clockwise from it; for an inclined start
-      they are high side and right side. Use `ExactTrajectory.toolface` to convert.
-    - `rss_frame`: static. ``"transported"`` (default): as just said; smooth
-      everywhere, vertical included. ``"high_side"``: each force is (high side,
-      right side) of the current chord direction, i.e. a gravity-toolface command
-      (``(f, 0)`` builds, ``(0, f)`` turns right at any azimuth). The high side is
-      undefined at vertical (the frame's plane 2 is used there) and turns quickly
-      near it, so use it for holes inclined by more than a few degrees.
-      `ExactTrajectory.rss_force` is always the applied force in the frame.
-    - `initial_inclination`: hole direction for ξ ≤ 0, a scalar inclination
-      (radians) toward `initial_azimuth`, or a (plane 2, plane 3) pair as in
-      `simulate` (mapped with `direction_to_tangent`). Default: vertical.
-    - `initial_azimuth`: reference azimuth φ0 (radians, clockwise from north) of
-      plane 2. May be traced (e.g. vmapped).
-    - `initial_bit_inclination`: bit axis at ξ = 0, same form (default: along the
-      hole); must be within π/4 of the hole.
-
-    **Returns:** an `ExactTrajectory` with ``N + 1`` samples, including the
-    position. Works under `jax.jit` (mark `length`, `steps_per_unit` static),
-    `jax.vmap` over `Params` leaves, forces and the initial angles, and `jax.grad`.
-    """
-    if not isinstance(params, Params):
-        raise ValueError(f"params must be a bpm_jax.Params, got {type(params).__name__}")
-    grid = _make_grid(params, steps_per_unit, ncp_sweeps, ncp_polish)
-    N = _n_steps(length, grid.steps_per_unit)
-    dtype = jnp.result_type(params.eta_pi, params.rss_position, float)
-    init = _check_exact_inputs(rss, initial_inclination, initial_bit_inclination, initial_azimuth, dtype)
-    chunk = _chunk_size(checkpoint, N)
-    _check_walls(params, clearance_profile, contact_smoothing)
-    return _simulate_exact(params, rss, init, initial_azimuth, grid, N, dtype, chunk,
-                           check_smoothing(contact_smoothing), _check_rss_frame(rss_frame), clearance_profile)
-
-
-@functools.partial(jax.jit, static_argnums=(4, 5, 6, 7, 9))
-def _simulate_exact(params, rss, init, azimuth0, grid, N, dtype, chunk=None, smoothing=None, high_side=False,
-                    profile=None):
-    remat = chunk is not None
-    forces = per_step_forces(rss, N, grid.h, dtype)
-    azimuth0 = jnp.asarray(azimuth0, dtype=dtype)
-    state = init_exact_state(params, grid.steps_per_unit, init[0], azimuth0, init[1],
-                             ncp_sweeps=grid.ncp_sweeps, ncp_polish=grid.ncp_polish, dtype=dtype)
-    model = _model(params, grid, dtype, smoothing, profile)
-
-    def body(st, f):
-        return _exact_step(params, model, st, f, remat, high_side)
-
-    final, outs = _scan_steps(body, state, forces, chunk)
-    last = _exact_step(params, model, final, forces[-1], False, high_side)[1]
-    outs = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]], axis=0), outs, last)
+def assemble_exact(outs: ExactStepOutput, grid: Grid, N: int, dtype, azimuth0) -> ExactTrajectory:
+    """The `ExactTrajectory` of the ``N + 1`` step outputs of a rollout."""
     hole_inc, hole_az = tangent_to_angles(outs.hole_tangent, azimuth0)
     bit_inc, bit_az = tangent_to_angles(outs.bit_axis, azimuth0)
     return ExactTrajectory(

@@ -42,10 +42,11 @@ import numpy as np
 import optax
 
 from ._actuation import RssSchedule, rss_piecewise
-from ._contact import check_smoothing
+from ._options import DEFAULT_STEPS_PER_UNIT, _check_inputs, _check_walls, _n_steps
 from ._params import Params, _values
-from ._rollout import DEFAULT_STEPS_PER_UNIT, Trajectory, _n_steps, simulate
+from ._rollout import Trajectory, simulate
 from ._survey import well_path
+from .contact import check_smoothing
 
 __all__ = ["DirectionRecord", "SteeringTarget", "PlanResult", "FitResult", "plan_rss", "fit_params"]
 
@@ -339,6 +340,26 @@ def _target_loss(traj, length, data):
     return total
 
 
+def _sim_options(data, sweeps, polish, checkpoint, smooth_on):
+    """`simulate`'s keywords inside the planner's and the fitter's objectives: the
+    static ones from the cache key, the array ones (start directions, μ, the
+    clearance profile) from `data`, so new values reuse the compiled objective."""
+    return dict(initial_inclination=data["init"], initial_bit_inclination=data["bit_init"], ncp_sweeps=sweeps,
+                ncp_polish=polish, checkpoint=checkpoint, contact_smoothing=data["mu"] if smooth_on else None,
+                clearance_profile=data["clearance_profile"])
+
+
+def _optional_array(x, dtype):
+    return None if x is None else jnp.asarray(x, dtype)
+
+
+def _check_sim_options(params, initial_inclination, initial_bit_inclination, contact_smoothing, clearance_profile):
+    """The same checks `simulate` makes, before anything compiles."""
+    _check_inputs(jnp.zeros(2), initial_inclination, initial_bit_inclination, jnp.result_type(float))
+    _check_walls(params, clearance_profile, contact_smoothing)
+    check_smoothing(contact_smoothing)
+
+
 @functools.lru_cache(maxsize=32)
 def _planner(segments, length, spu, limit, sim_key):
     checkpoint, smooth_on, sweeps, polish = sim_key
@@ -346,8 +367,7 @@ def _planner(segments, length, spu, limit, sim_key):
     def loss(u, data):
         F = _forces_from_u(u, data["fmax"], limit)
         traj = simulate(data["params"], rss_piecewise(data["breaks"], F), length, spu,
-                        initial_inclination=data["init"], ncp_sweeps=sweeps, ncp_polish=polish,
-                        checkpoint=checkpoint, contact_smoothing=data["mu"] if smooth_on else None)
+                        **_sim_options(data, sweeps, polish, checkpoint, smooth_on))
         target = _target_loss(traj, length, data)
         dF = (F[1:] - F[:-1]) / data["fmax"]
         objective = target + data["smooth"] * jnp.sum(dF * dF)
@@ -376,6 +396,8 @@ def plan_rss(
     contact_smoothing=None,
     ncp_sweeps: int = 2,
     ncp_polish: int = 10,
+    initial_bit_inclination=None,
+    clearance_profile=None,
 ) -> PlanResult:
     """Plan a piecewise-constant RSS force schedule that steers the hole to `target`.
 
@@ -400,8 +422,11 @@ def plan_rss(
       (applied to the unconstrained variables ``u``, ``F = F_max tanh(u)``).
     - `max_steps`, `tol`: at most `max_steps` iterations; converged when the relative
       objective change is ≤ `tol` twice in a row or the objective fell by a factor `tol²`.
-    - `checkpoint`, `contact_smoothing`, `ncp_sweeps`, `ncp_polish`: passed to
-      `simulate` (`contact_smoothing` may help where contact switches stall the search).
+    - `checkpoint`, `contact_smoothing`, `ncp_sweeps`, `ncp_polish`,
+      `initial_bit_inclination`, `clearance_profile`: passed to `simulate`
+      (`contact_smoothing` may help where contact switches stall the search). The
+      targets are stated in the angle variables, so the planner simulates with
+      ``kinematics="angles"``.
 
     **Returns:** a `PlanResult` (schedule, trajectory, losses, limit flags, convergence).
 
@@ -437,13 +462,14 @@ def plan_rss(
             and math.isfinite(smoothness) and smoothness >= 0):
         raise ValueError(f"smoothness must be a finite number ≥ 0, got {smoothness!r}")
     F0 = np.zeros((K, 2)) if initial_forces is None else _array("initial_forces", initial_forces, shape=(K, 2))
-    check_smoothing(contact_smoothing)
+    _check_sim_options(params, initial_inclination, initial_bit_inclination, contact_smoothing, clearance_profile)
     fmax_b = np.broadcast_to(fmax, (2,)).copy() if limit == "box" else fmax
 
     dtype = jnp.result_type(float)
     data: dict[str, Any] = dict(params=params, breaks=jnp.asarray(b, dtype), fmax=jnp.asarray(fmax_b, dtype),
                                 init=jnp.asarray(initial_inclination, dtype), smooth=jnp.asarray(smoothness, dtype),
-                                mu=jnp.asarray(1.0 if contact_smoothing is None else contact_smoothing, dtype))
+                                mu=jnp.asarray(1.0 if contact_smoothing is None else contact_smoothing, dtype),
+                                bit_init=_optional_array(initial_bit_inclination, dtype), clearance_profile=clearance_profile)
     if target.profile is not None:
         _check_stations(target.profile, length, "profile")
         data.update(profile_xi=jnp.asarray(target.profile.xi, dtype),
@@ -471,7 +497,8 @@ def plan_rss(
     schedule = rss_piecewise(jnp.asarray(b, dtype), jnp.asarray(F, dtype))
     # a plain forward run (compiled once per configuration, shared with the user's own calls)
     traj = simulate(params, schedule, length, steps_per_unit, initial_inclination=initial_inclination,
-                    ncp_sweeps=ncp_sweeps, ncp_polish=ncp_polish, contact_smoothing=contact_smoothing)
+                    initial_bit_inclination=initial_bit_inclination, ncp_sweeps=ncp_sweeps, ncp_polish=ncp_polish,
+                    contact_smoothing=contact_smoothing, clearance_profile=clearance_profile)
     return PlanResult(schedule, traj, target_loss, objective, history * float(data["scale"]), at, converged,
                       len(history) - 1)
 
@@ -538,9 +565,8 @@ def _fitter(segments, length, spu, which, shapes, sim_key):
         return dataclasses.replace(p, **changes)
 
     def residuals(theta, data):
-        traj = simulate(build(theta, data["params"]), data["rss"], length, spu, initial_inclination=data["init"],
-                        ncp_sweeps=sweeps, ncp_polish=polish, checkpoint=checkpoint,
-                        contact_smoothing=data["mu"] if smooth_on else None)
+        traj = simulate(build(theta, data["params"]), data["rss"], length, spu,
+                        **_sim_options(data, sweeps, polish, checkpoint, smooth_on))
         err = _at_stations(traj, data["xi"]) - data["obs"]
         return (jnp.sqrt(data["w"]) * err).reshape(-1)
 
@@ -583,6 +609,8 @@ def fit_params(
     contact_smoothing=None,
     ncp_sweeps: int = 2,
     ncp_polish: int = 10,
+    initial_bit_inclination=None,
+    clearance_profile=None,
 ) -> FitResult:
     """Fit chosen `Params` leaves to an observed direction record under a known schedule.
 
@@ -602,8 +630,9 @@ def fit_params(
     - `which`: names of the leaves to fit, from ``eta_pi, epsilon, walk, flip, weight,
       clearance, rss_position``.
     - `length`: hole length to simulate; default: the last station rounded up to the grid.
-    - `steps_per_unit`, `initial_inclination`, `checkpoint`, `contact_smoothing`,
-      `ncp_sweeps`, `ncp_polish`: as in `simulate`.
+    - `steps_per_unit`, `initial_inclination`, `initial_bit_inclination`, `checkpoint`,
+      `contact_smoothing`, `clearance_profile`, `ncp_sweeps`, `ncp_polish`: as in
+      `simulate` (with ``kinematics="angles"``: the record is in the angle variables).
     - `optimizer`, `max_steps`, `tol`: as in `plan_rss`.
 
     **Returns:** a `FitResult`: estimates, Gauss–Newton standard errors
@@ -632,7 +661,7 @@ def fit_params(
     _n_steps(length, steps_per_unit)
     length = float(length)
     _check_stations(observed, length, "observed")
-    check_smoothing(contact_smoothing)
+    _check_sim_options(params, initial_inclination, initial_bit_inclination, contact_smoothing, clearance_profile)
 
     dtype = jnp.result_type(float)
     start, shapes, names = [], [], []
@@ -653,7 +682,8 @@ def fit_params(
 
     data = dict(params=params, rss=rss, init=jnp.asarray(initial_inclination, dtype),
                 xi=jnp.asarray(observed.xi, dtype), obs=jnp.asarray(observed.direction, dtype),
-                w=jnp.asarray(w, dtype), mu=jnp.asarray(1.0 if contact_smoothing is None else contact_smoothing, dtype))
+                w=jnp.asarray(w, dtype), mu=jnp.asarray(1.0 if contact_smoothing is None else contact_smoothing, dtype),
+                bit_init=_optional_array(initial_bit_inclination, dtype), clearance_profile=clearance_profile)
     sim_key = (checkpoint, contact_smoothing is not None, int(ncp_sweeps), int(ncp_polish))
     vg, jr, natural, build = _fitter(params.segments, length, int(steps_per_unit), which, tuple(shapes), sim_key)
     u0 = jnp.asarray(np.concatenate([_to_u(n, s) for n, s in zip(which, start)]), dtype)
@@ -679,6 +709,7 @@ def fit_params(
         errors[name] = se[i:i + size].reshape(shape)
         i += size
     traj = simulate(fitted, rss, length, steps_per_unit, initial_inclination=initial_inclination,
-                    ncp_sweeps=ncp_sweeps, ncp_polish=ncp_polish, contact_smoothing=contact_smoothing)
+                    initial_bit_inclination=initial_bit_inclination, ncp_sweeps=ncp_sweeps, ncp_polish=ncp_polish,
+                    contact_smoothing=contact_smoothing, clearance_profile=clearance_profile)
     return FitResult(fitted, estimates, errors, tuple(names), cov, math.sqrt(sigma2), traj,
                      history * float(data["scale"]), converged, len(history) - 1)

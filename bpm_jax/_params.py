@@ -16,9 +16,12 @@ import numpy as np
 
 __all__ = ["Params"]
 
-#: The array leaves of `Params`, in pytree order.
-_LEAF_NAMES = ("rss_position", "eta_pi", "epsilon", "walk", "flip", "weight", "clearance", "tilt_limit",
-               "clearance_minor", "clearance_angle")
+#: The array leaves of `Params`, in pytree order: the one list every front end uses.
+LEAF_NAMES = ("rss_position", "eta_pi", "epsilon", "walk", "flip", "weight", "clearance", "tilt_limit",
+              "clearance_minor", "clearance_angle")
+#: The leaves with one value per non-ideal stabilizer (the others are scalars).
+PER_STABILIZER = ("clearance", "clearance_minor", "clearance_angle")
+_LEAF_NAMES = LEAF_NAMES
 
 
 def _is_concrete(x: Any) -> bool:
@@ -114,7 +117,7 @@ class Params:
     - `clearance_minor`: ``None`` (default: circular holes) or the minor semi-axis
       ``b`` of an elliptical clearance per non-ideal stabilizer (scalar or one per
       stabilizer), ``0 ≤ b ≤ clearance``; `clearance` is then the major semi-axis
-      ``a``. The stabilizer centre is confined to that ellipse (`bpm_jax._ellipse`);
+      ``a``. The stabilizer centre is confined to that ellipse (`bpm_jax.contact.Ellipse`);
       ``b = clearance`` is the circle. Static like `tilt_limit` (``None`` or not).
     - `clearance_angle`: direction of the major axis from the high side (plane 2)
       toward plane 3, radians (scalar or one per stabilizer; default 0). Used only
@@ -294,11 +297,11 @@ class Params:
             jnp.asarray(self.clearance_angle), (m,))
         return jnp.stack([a, jnp.broadcast_to(b, a.shape).astype(a.dtype)], axis=-1), ang.astype(a.dtype)
 
-    def replace(self, **changes) -> "Params":
+    def replace(self, **changes) -> Params:
         """Copy with some fields changed (validated like the constructor)."""
         return dataclasses.replace(self, **changes)
 
-    def _replace_unchecked(self, **changes) -> "Params":
+    def _replace_unchecked(self, **changes) -> Params:
         # internal: a copy with leaves swapped and no validation (for values an
         # iteration produces, which may stray out of range before it converges)
         obj = object.__new__(type(self))

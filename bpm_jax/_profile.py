@@ -138,14 +138,14 @@ class ClearanceProfile:
 
     # -- constructors ------------------------------------------------------------------------
     @classmethod
-    def constant(cls, clearance, minor=None, angle=None) -> "ClearanceProfile":
+    def constant(cls, clearance, minor=None, angle=None) -> ClearanceProfile:
         """The same clearance at every depth: `clearance` scalar or ``(m,)`` (semi-axis ``a``),
         optional `minor` ``b`` and `angle`, same shapes."""
         row = lambda x: None if x is None else jnp.atleast_1d(_float(x))[None, :]
         return cls(row(clearance), row(minor), row(angle), kind="step")
 
     @classmethod
-    def from_samples(cls, xi, major, minor=None, angle=None, *, kind: str = "linear") -> "ClearanceProfile":
+    def from_samples(cls, xi, major, minor=None, angle=None, *, kind: str = "linear") -> ClearanceProfile:
         """From samples at depths `xi` ``(K,)``, which must be increasing and uniformly spaced
         (resample with `numpy.interp` first otherwise). `major`/`minor`/`angle` as in the class."""
         x = _concrete(xi)
@@ -171,7 +171,7 @@ class ClearanceProfile:
 
     @classmethod
     def washout(cls, clearance, start, end, enlargement, *, spacing, length=None, minor=None,
-                minor_enlargement=None, angle=None, origin=0.0, kind: str = "step") -> "ClearanceProfile":
+                minor_enlargement=None, angle=None, origin=0.0, kind: str = "step") -> ClearanceProfile:
         """A gauge hole with an enlarged zone ``start ≤ ξ < end``.
 
         **Arguments:** `clearance` (scalar or ``(m,)``) the in-gauge semi-axis ``a``; `minor`

@@ -53,6 +53,8 @@ from typing import Any
 
 import numpy as np
 
+from ._params import LEAF_NAMES, PER_STABILIZER
+
 try:  # Python ≥ 3.11
     import tomllib as _toml
 except ModuleNotFoundError:  # pragma: no cover - Python 3.10
@@ -60,8 +62,7 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
 
 __all__ = ["Scenario", "ScenarioError", "load_scenario"]
 
-_PARAMS = ("segments", "rss_position", "eta_pi", "epsilon", "walk", "flip", "weight", "clearance", "tilt_limit",
-           "clearance_minor", "clearance_angle")
+_PARAMS = ("segments",) + LEAF_NAMES
 _PHYSICAL = ("segment_lengths", "stabilizer_positions", "rss_pad_distance", "flexural_stiffness", "weight_on_bit",
              "distributed_weight", "clearance", "eta", "chi", "epsilon", "interface", "walk_deg", "flip_deg",
              "rss_limit_kn", "tilt_limit_deg", "gauge_length", "gauge_clearance")
@@ -200,11 +201,11 @@ def load_scenario(path) -> Scenario:
     if scaled:
         if "segments" not in scaled:
             raise ScenarioError("[params] segments: missing (the scaled segment lengths, λ_(1) = 1)")
-        kw = {}
+        kw: dict[str, Any] = {}
         for k, v in scaled.items():
             if k == "segments":
                 kw[k] = tuple(_numbers(v, f"[params] {k}").ravel())
-            elif k in ("clearance", "clearance_minor", "clearance_angle"):
+            elif k in PER_STABILIZER:
                 kw[k] = _numbers(v, f"[params] {k}")
             else:
                 kw[k] = _number(v, f"[params] {k}")

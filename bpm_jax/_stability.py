@@ -52,7 +52,7 @@ import numpy as np
 
 from ._bha import bha_statics, contact_compliance
 from ._bit import bit_rate, hole_direction
-from ._params import Params, _values
+from ._params import LEAF_NAMES, PER_STABILIZER, Params, _values
 
 __all__ = ["contact_tangent", "characteristic_matrix", "generator_matrix", "linear_boundaries", "stability_boundary",
            "StabilityBoundary", "linear_stability", "critical_eta_pi", "StabilityResult", "HopfPoint",
@@ -99,9 +99,7 @@ def _steady_linearisation(params: Params, rss_force, inclination=0.0):
     # F already solves the problem for q: with no sweeps the solver returns it (one
     # row: its closed form) and its tangent rule linearises there
     T = jax.jacfwd(lambda q: _solve_walls(q, C, walls, F, 0, 0))(q)
-    R, axes, _ = walls
-    ideal = (R == 0) if axes is None else jnp.all(axes == 0, axis=-1)
-    active = (jnp.sum(F * F, axis=-1) > 0) | ideal
+    active = (jnp.sum(F * F, axis=-1) > 0) | walls.pinned()
     return T, active
 
 
@@ -285,7 +283,7 @@ def _dde_matrices(law, segments):
     return A.at[:, :, 2:].set(jnp.moveaxis(AY, 1, 0))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _chebyshev_unit(M: int):
     """Chebyshev points ``t_j = cos(πj/M)`` on [−1, 1], the differentiation matrix
     there and the barycentric weights (numpy, cached per order)."""
@@ -420,15 +418,16 @@ def linear_stability(params: Params, contact: str = "ideal", rss=None, *, n_root
     keep = np.abs(roots) > 1e-6
     roots, res = roots[keep], res[keep]
     # rightmost first; a conjugate-like pair is ordered by imaginary part (positive first)
-    order = np.lexsort((-roots.imag, -np.round(roots.real, 9)))
-    uniq, ures = [], []
-    for r, e in zip(roots[order], res[order]):
-        if not any(abs(r - u) < 1e-7 * max(1.0, abs(r)) for u in uniq):
-            uniq.append(r)
+    rank = np.lexsort((-roots.imag, -np.round(roots.real, 9)))
+    kept: list[complex] = []
+    ures = []
+    for r, e in zip(roots[rank], res[rank]):
+        if not any(abs(r - u) < 1e-7 * max(1.0, abs(r)) for u in kept):
+            kept.append(r)
             ures.append(e)
-        if len(uniq) == n_roots:
+        if len(kept) == n_roots:
             break
-    uniq = np.array(uniq, dtype=complex)
+    uniq = np.array(kept, dtype=complex)
     return StabilityResult(uniq, np.array(ures), zero, bool(np.all(uniq.real < 0)) if len(uniq) else True, active)
 
 
@@ -936,19 +935,18 @@ def _batched(params: Params, parameter: str, values):
     per-stabilizer ones normalised to ``(B, n − 1)``) and `parameter` set to `values`."""
     B = values.shape[0]
     m = params.n_nonideal
-    per_stabilizer = ("clearance", "clearance_minor", "clearance_angle")
     changes = {}
-    for name in ("rss_position", "eta_pi", "epsilon", "walk", "flip", "weight", "tilt_limit") + per_stabilizer:
+    for name in LEAF_NAMES:
         v = getattr(params, name)
         if name == parameter:
             v = values
         if v is None:
             continue
         v = jnp.asarray(v, dtype=float)
-        shape = (B, m) if name in per_stabilizer else (B,)
-        if name == parameter and name in per_stabilizer:
+        shape = (B, m) if name in PER_STABILIZER else (B,)
+        if name == parameter and name in PER_STABILIZER:
             v = v[:, None]
-        elif name != parameter and name in per_stabilizer:
+        elif name != parameter and name in PER_STABILIZER:
             v = jnp.broadcast_to(v, (m,))[None, :]
         changes[name] = jnp.broadcast_to(v, shape)
     return params._replace_unchecked(**changes)

@@ -26,11 +26,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._bha import bha_statics, contact_compliance
-from ._bit import bit_rate, hole_direction
-from ._bit import rotate
-from ._contact import isotropic_compliance, single_contact
+from ._bit import bit_rate, hole_direction, rotate
 from ._params import Params
 from ._step import _residual_walls, _solve_walls, gauge_radius, param_walls
+from .contact import isotropic_compliance, single_contact
 
 __all__ = ["SteadyState", "steady_state"]
 

@@ -56,11 +56,12 @@ import numpy as np
 from . import _integrator as rk
 from ._bha import bha_statics, contact_compliance
 from ._bit import bit_rate, hole_direction
-from ._contact import CONTACT_NAME, check_smoothing, contact_residual, isotropic_compliance, solve_contact
 from ._delay import constant_history, read_rows, write_row
-from ._ellipse import ellipse_contact_residual, solve_contact_ellipse
 from ._params import Params, _values
 from ._profile import stabilizer_clearances
+from .contact import CONTACT_NAME, Circle, Ellipse, Wall, check_smoothing, isotropic_compliance
+from .contact import residual as contact_residual
+from .contact import solve as contact_solve
 
 __all__ = ["State", "StepOutput", "Grid", "init_state", "step", "make_grid"]
 
@@ -222,10 +223,9 @@ class _Model(NamedTuple):
     QMinv: jax.Array  # (m, 2, 4)
     C_static: jax.Array  # (m, m, 2, 2)
     C_stage: jax.Array  # (m, m, 2, 2)
-    clearance: jax.Array  # (m,)
+    wall: Any  # the contact rows' `Wall` for fixed clearances (gauge row and smoothing included)
+    gauge: jax.Array  # () the gauge disc radius (`gauge_radius`), appended to profile walls
     smoothing: Any = None  # None (exact contact) or the soft-wall force scale μ
-    axes: Any = None  # (m, 2) elliptical semi-axes (a, b), or None for circles
-    angle: Any = None  # (m,) major-axis angles
     profile: Any = None  # a ClearanceProfile (walls along depth), or None
 
 
@@ -292,92 +292,70 @@ def _model(params: Params, grid: Grid, dtype, smoothing=None, profile=None) -> _
     hg = grid.h * rk.GAMMA
     Minv = jnp.linalg.inv(jnp.eye(4, dtype=dtype) - hg * A)
     QMinv = jnp.einsum("iak,kl->ial", Q, Minv)
-    C_static, (_, axes, angle) = static_contact(params, dtype, grid.gauge)
-    clearance = _gauge_clearance(params, dtype, grid.gauge)
+    C_static, wall = static_contact(params, dtype, grid.gauge)
     C_stage = C_static + hg * jnp.einsum("ial,ljb->ijab", QMinv, B)
     if smoothing is not None:
         smoothing = jnp.asarray(smoothing, dtype=dtype)
-    if profile is not None:  # walls along depth (`_walls`)
-        axes = angle = None
-    return _Model(A, B, a_sigma, Q, q_sigma, Minv, QMinv, C_static, C_stage, clearance, smoothing, axes, angle,
-                  profile)
+        wall = wall.smoothed(smoothing)
+    gauge = gauge_radius(params.tilt_limit, dtype) if grid.gauge else jnp.zeros((), dtype)
+    return _Model(A, B, a_sigma, Q, q_sigma, Minv, QMinv, C_static, C_stage, wall, gauge, smoothing, profile)
 
 
-def _gauge_clearance(params: Params, dtype, gauge: bool):
-    """Radii of the contact rows: the stabilizers' clearances, then ψ* for the gauge."""
-    clearance = params.clearances().astype(dtype)
-    if gauge:
-        clearance = jnp.concatenate([clearance, gauge_radius(params.tilt_limit, dtype)[None]])
-    return clearance
-
-
-def static_contact(params: Params, dtype, gauge: bool):
+def static_contact(params: Params, dtype, gauge: bool) -> tuple[jax.Array, Wall]:
     """The static contact problem of the rows (non-ideal stabilizers, then the bit
     gauge when `gauge`): compliance blocks ``(mt, mt, 2, 2)`` with ``(i, j, a, b) =
-    ∂offset_ia/∂F_jb`` and the walls (as `_walls` returns them).
+    ∂offset_ia/∂F_jb`` and the rows' `Wall` (the gauge row a circle of radius ψ*).
 
     Without the gauge the compliance is the isotropic beam compliance. With it the
     tilt couples to the wall forces (through F0) but not back: a block
     lower-triangular compliance whose gauge block is R(ϖ)/ηΠ.
     """
-    clearance = _gauge_clearance(params, dtype, gauge)
+    wall = param_walls(params, dtype)
     if gauge:
         n = params.n_stabilizers
         z4, zc, zr = jnp.zeros((4,), dtype), jnp.zeros((n, 2), dtype), jnp.zeros((2,), dtype)
         defl = lambda fc: _evaluate(params, z4, fc, zr, zc, zc, zr)[4]
         C_static = jax.jacfwd(defl)(jnp.zeros((params.n_nonideal + 1, 2), dtype)).transpose(0, 2, 1, 3)
+        wall = wall.append(gauge_radius(params.tilt_limit, dtype))
     else:
         C_static = isotropic_compliance(jnp.asarray(contact_compliance(params.segments), dtype=dtype))
-    if params.has_ellipse:
-        _, axes, angle = param_walls(params, dtype)
-        axes, angle = _with_gauge_row(gauge, axes, angle, clearance)
-        return C_static, (None, axes, angle)
-    return C_static, (clearance, None, None)
+    return C_static, wall
 
 
-def _with_gauge_row(gauge: bool, axes, angle, clearance):
-    """Append the bit gauge's disc (a circle of radius ψ*) to elliptical walls."""
-    if not gauge:
-        return axes, angle
-    r = clearance[-1]
-    return (jnp.concatenate([axes, jnp.stack([r, r])[None, :]], axis=0),
-            jnp.concatenate([angle, jnp.zeros((1,), angle.dtype)]))
-
-
-def _walls(grid: Grid, model: _Model, xi):
-    """The contact walls with the bit at depth `xi`: ``(R, None, None)`` for fixed
-    circles, else ``(None, axes, angle)`` (elliptical, or from the clearance profile
-    at each stabilizer's own depth ξ − s̃_k)."""
+def _walls(grid: Grid, model: _Model, xi) -> Wall:
+    """The contact rows' wall with the bit at depth `xi`: the fixed one, or the
+    clearance profile's ellipses at each stabilizer's own depth ξ − s̃_k (then the
+    gauge row and the smoothing)."""
     if model.profile is None:
-        return model.clearance, model.axes, model.angle
+        return model.wall
+    dtype = model.gauge.dtype
     pos = np.cumsum(grid.segments)[:-1]
-    axes, angle = stabilizer_clearances(model.profile, xi, pos.astype(model.clearance.dtype))
-    axes, angle = axes.astype(model.clearance.dtype), angle.astype(model.clearance.dtype)
-    return (None,) + _with_gauge_row(grid.gauge, axes, angle, model.clearance)
+    axes, angle = stabilizer_clearances(model.profile, xi, pos.astype(dtype))
+    wall = Ellipse(axes.astype(dtype), angle.astype(dtype))
+    if grid.gauge:
+        wall = wall.append(model.gauge)
+    return wall.smoothed(model.smoothing)
 
 
-def param_walls(params: Params, dtype):
-    """`_walls` of fixed clearances: circles ``(R, None, None)``, or ellipses
-    ``(None, axes, angle)`` when `params` has `clearance_minor` (no gauge row)."""
+def param_walls(params: Params, dtype) -> Wall:
+    """The non-ideal stabilizers' walls of fixed clearances (no gauge row): circles,
+    or ellipses when `params` has `clearance_minor`."""
     if params.has_ellipse:
         axes, angle = params.walls()
-        return None, axes.astype(dtype), angle.astype(dtype)
-    return params.clearances().astype(dtype), None, None
+        return Ellipse(axes.astype(dtype), angle.astype(dtype))
+    return Circle(params.clearances().astype(dtype))
 
 
-def _solve_walls(q, C, walls, F, sweeps, polish, mu=None):
-    """The contact solve for `walls` (see `_walls`)."""
-    R, axes, angle = walls
-    if axes is None:
-        return solve_contact(q, C, R, F, sweeps=sweeps, polish=polish, smoothing=mu)
-    return solve_contact_ellipse(q, C, axes, angle, F, sweeps=sweeps, polish=polish)
+def _solve_walls(q, C, wall: Wall, F, sweeps, polish):
+    """The contact solve of the rows (`bpm_jax.contact.solve`); `C` blocks or scalar."""
+    Cb = isotropic_compliance(C) if C.ndim == 2 else C
+    F0 = jnp.zeros_like(q) if F is None else F
+    return contact_solve(wall, q, Cb, F0, sweeps, polish)
 
 
-def _residual_walls(q, C, walls, F, mu=None):
-    R, axes, angle = walls
-    if axes is None:
-        return jnp.max(contact_residual(q, C, R, F, mu), initial=0.0)
-    return jnp.max(ellipse_contact_residual(q, C, axes, angle, F), initial=0.0)
+def _residual_walls(q, C, wall: Wall, F):
+    Cb = isotropic_compliance(C) if C.ndim == 2 else C
+    return jnp.max(contact_residual(wall, q, Cb, F), initial=0.0)
 
 
 def _kahan_add(total, comp, inc):
@@ -470,10 +448,9 @@ def _lateral_stages(grid: Grid, params: Params, model: _Model, theta, chords0, c
     g1 = gravity(chords0[0])
     e1, q01 = offsets(zero_c, g1)
     q1 = jnp.einsum("iak,k->ia", model.Q, x1) + q01
-    mu = model.smoothing
     walls = _walls(grid, model, xi0)
-    F1 = _solve_walls(q1, model.C_static, walls, contact_force, grid.ncp_sweeps, grid.ncp_polish, mu)
-    res = _residual_walls(q1, model.C_static, walls, F1, mu)
+    F1 = _solve_walls(q1, model.C_static, walls, contact_force, grid.ncp_sweeps, grid.ncp_polish)
+    res = _residual_walls(q1, model.C_static, walls, F1)
     k1 = e1 + mv(model.A, x1) + force_rates(F1)
     # full statics at the grid point, for the outputs only (dropped by XLA when unused)
     _, resp1, Theta0, _, _ = _evaluate(params, x1, F1, g1, chords0, zero_c, rss)
@@ -499,10 +476,10 @@ def _lateral_stages(grid: Grid, params: Params, model: _Model, theta, chords0, c
             e, q0 = offsets(trail, g)
             rhs = w + hg * (Ax1 + e)
             qh = q1 - q01 + q0 + jnp.einsum("iak,k->ia", model.QMinv, rhs)
-            F = _solve_walls(qh, model.C_stage, walls, F, grid.ncp_sweeps, grid.ncp_polish, mu)
+            F = _solve_walls(qh, model.C_stage, walls, F, grid.ncp_sweeps, grid.ncp_polish)
             d = mv(model.Minv, rhs + hg * force_rates(F))
             g = gravity(chords0[0] + (d[2:] - trail[0]) / seg[0])
-        res = jnp.maximum(res, _residual_walls(qh, model.C_stage, walls, F, mu))
+        res = jnp.maximum(res, _residual_walls(qh, model.C_stage, walls, F))
         ks.append(e + Ax1 + mv(model.A, d) + force_rates(F))
         ds.append(d)
     return ds, ks, F, res, out._replace(ncp_residual=res)

@@ -289,15 +289,8 @@ def well_path(traj, scales=None, *, azimuth0_deg=0.0, start=(0.0, 0.0, 0.0)) -> 
     **Returns:** a `WellPath`. Jittable and differentiable.
     """
     unit = 1.0 if scales is None else scales.length
-    if hasattr(traj, "position"):  # an ExactTrajectory carries its exact path
-        if float(azimuth0_deg) != 0.0:
-            raise ValueError("an exact-kinematics trajectory has true azimuths: set initial_azimuth when "
-                             "simulating instead of azimuth0_deg here")
-        wp = traj.well_path(_float(unit))
-        r0 = _float(start)
-        return wp._replace(north=wp.north + r0[0], east=wp.east + r0[1], tvd=wp.tvd + r0[2])
-    return _well_path(_float(traj.xi), traj.hole_direction, traj.rss_force, _float(unit),
-                      _float(azimuth0_deg), _float(start))
+    # each kinematics' trajectory knows its centreline (an exact one carries its exact path)
+    return traj._centreline(_float(unit), azimuth0_deg, _float(start))
 
 
 @jax.jit
@@ -374,12 +367,12 @@ def survey(traj, scales, interval=COURSE_LENGTH, *, azimuth0_deg=0.0, stations=N
         iv = _values(interval)
         if xi_end is None or ell_v is None or iv is None:
             raise ValueError("under jit the station count is not known: pass stations=... explicitly")
-        iv = float(iv)
-        if not (math.isfinite(iv) and iv > 0):
-            raise ValueError(f"survey interval must be a finite number > 0 (metres), got {iv!r}")
+        step = float(iv)
+        if not (math.isfinite(step) and step > 0):
+            raise ValueError(f"survey interval must be a finite number > 0 (metres), got {step!r}")
         md_end = float(xi_end[-1]) * float(ell_v)
-        k = int(math.floor(md_end / iv * (1 + 1e-12)))
-        st = [j * iv for j in range(k + 1)]
+        k = int(math.floor(md_end / step * (1 + 1e-12)))
+        st = [j * step for j in range(k + 1)]
         if md_end - st[-1] > 1e-9 * max(1.0, md_end):
             st.append(md_end)
         stations = np.asarray(st)
@@ -492,7 +485,7 @@ def read_survey_csv(path, *, start=None) -> Survey:
     path = os.fspath(path)
     with open(path, encoding="utf-8") as fh:
         lines = fh.read().splitlines()
-    idx = None
+    idx: dict[str, int] | None = None
     ncols = None
     rows = []  # (lineno, values)
     for lineno, raw in enumerate(lines, start=1):
@@ -531,7 +524,7 @@ def read_survey_csv(path, *, start=None) -> Survey:
                 raise ValueError(f"{path}, line {lineno}: column {j + 1} value {s!r} is not finite")
             vals.append(v)
         rows.append((lineno, vals))
-    if not rows:
+    if not rows or idx is None:
         raise ValueError(f"{path}: no survey stations found")
     md = np.array([r[1][idx["md"]] for r in rows])
     inc = np.array([r[1][idx["inc"]] for r in rows])
@@ -547,8 +540,8 @@ def read_survey_csv(path, *, start=None) -> Survey:
             raise ValueError(f"{path}, line {lineno}: inclination {float(inc[k])!r}° is outside [0, 180]")
     if start is None:
         if all(k in idx for k in ("tvd", "n", "e")):
-            v = rows[0][1]
-            start = (v[idx["n"]], v[idx["e"]], v[idx["tvd"]])
+            first = rows[0][1]
+            start = (first[idx["n"]], first[idx["e"]], first[idx["tvd"]])
         else:
             start = (0.0, 0.0, 0.0)
     return survey_from_stations(md, inc, azi, start=start)

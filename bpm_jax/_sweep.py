@@ -13,26 +13,27 @@ import functools
 import math
 import sys
 import time
-from typing import Any, Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ._actuation import per_step_forces
-from ._params import Params
-from ._rollout import _check_inputs, _n_steps
+from ._options import _check_inputs, _check_walls, _chunk_size, _n_steps
+from ._params import LEAF_NAMES, PER_STABILIZER, Params
 from ._step import _model, _step, init_state, make_grid
+from .contact import check_smoothing
+from .kinematics import Angles, as_kinematics
 
 __all__ = ["sweep", "SweepResult", "STATUS"]
 
 #: Status codes of `SweepResult.status`, by index.
 STATUS = ("settled", "decaying", "bounded", "growing", "blew_up")
 
-_LEAVES = ("rss_position", "eta_pi", "epsilon", "walk", "flip", "weight", "clearance", "tilt_limit",
-           "clearance_minor", "clearance_angle")
-#: Leaves with one value per non-ideal stabilizer.
-_PER_STAB = ("clearance", "clearance_minor", "clearance_angle")
+_LEAVES = LEAF_NAMES
+_PER_STAB = PER_STABILIZER
 
 
 @dataclasses.dataclass(frozen=True)
@@ -125,7 +126,8 @@ def _leaf_values(params: Params, name: str):
 def _cases_from_params(params: Params):
     """Leaves of a Params whose leaves may carry a common leading batch shape."""
     m = params.n_nonideal
-    shapes, vals = [], {}
+    shapes: list[tuple[int, ...]] = []
+    vals: dict[str, Any] = {}
     for name in _LEAVES:
         v = _leaf_values(params, name)
         if v is None:  # tilt_limit=None: no saturation; no clearance_minor: circles
@@ -231,7 +233,7 @@ def _flat(vals, shape, m):
 # -- the per-chunk computation --------------------------------------------------------------
 
 
-def _case_metrics(leaves, forces, init, grid, N, w, blowup, dtype):
+def _case_metrics(leaves, forces, init, grid, N, w, blowup, dtype, smoothing=None, profile=None):
     m = len(grid.segments) - 1
     kw = {k: v for k, v in leaves.items()}
     if m == 0:
@@ -239,7 +241,7 @@ def _case_metrics(leaves, forces, init, grid, N, w, blowup, dtype):
     params = Params(grid.segments, **kw)  # traced under vmap: not validated (done up front)
     state = init_state(params, grid.steps_per_unit, init[0], init[1], ncp_sweeps=grid.ncp_sweeps,
                        ncp_polish=grid.ncp_polish, dtype=dtype, gauge=grid.gauge)
-    model = _model(params, grid, dtype)
+    model = _model(params, grid, dtype, smoothing, profile)
     h = grid.h
     j1, j2 = N - 2 * w, N - w
 
@@ -354,8 +356,8 @@ def _case_metrics(leaves, forces, init, grid, N, w, blowup, dtype):
 
 
 @functools.partial(jax.jit, static_argnums=(3, 4, 5, 7))
-def _chunk(leaves, forces, init, grid, N, w, blowup, dtype):
-    return jax.vmap(lambda lv: _case_metrics(lv, forces, init, grid, N, w, blowup, dtype))(leaves)
+def _chunk(leaves, forces, init, grid, N, w, blowup, dtype, smoothing=None, profile=None):
+    return jax.vmap(lambda lv: _case_metrics(lv, forces, init, grid, N, w, blowup, dtype, smoothing, profile))(leaves)
 
 
 # -- driver -------------------------------------------------------------------------------
@@ -399,6 +401,12 @@ def sweep(
     ncp_polish: int = 10,
     blowup: float = 1.0,
     rate_tol: float = 1e-2,
+    contact_smoothing=None,
+    clearance_profile=None,
+    checkpoint=None,
+    kinematics="angles",
+    initial_azimuth=0.0,
+    rss_frame: str = "transported",
 ) -> SweepResult:
     """Simulate many parameter sets and reduce each run to stability metrics.
 
@@ -423,6 +431,15 @@ def sweep(
       `jax.devices()`); results do not depend on it.
     - `initial_inclination`, `initial_bit_inclination`, `ncp_sweeps`, `ncp_polish`:
       as for `simulate`.
+    - `contact_smoothing`, `clearance_profile`: the walls, as for `simulate` (the
+      same for every case; the profile's values may differ from call to call without
+      a recompile). The step and its contact solve are `simulate`'s.
+    - `checkpoint`: accepted for `simulate`'s signature and checked, with no effect: a
+      sweep runs forward only and returns NumPy metrics (checkpointing only changes what
+      reverse mode stores).
+    - `kinematics`, `initial_azimuth`, `rss_frame`: only the angle kinematics (the
+      default) can be swept today: the metrics (curvature, pitch, spiral radius, tilt
+      rates) are reductions of the angle variables. ``kinematics="exact"`` raises.
     - `blowup`: bit tilt |ψ| in radians counted as blow-up (default 1).
     - `rate_tol`: |growth rate| below which an oscillation counts as bounded.
 
@@ -430,13 +447,20 @@ def sweep(
     compilation; parameters are swept as values, so one compiled chunk serves every
     chunk (the last one is padded).
     """
+    kin = as_kinematics(kinematics, rss_frame)
+    if not isinstance(kin, Angles):
+        raise ValueError("sweep runs the angle kinematics: its metrics are reductions of the angle variables "
+                         "(kinematics='exact' is not available in sweep; run simulate(kinematics='exact') per case)")
     segments, vals, shape = _cases(params, grid)
     m = len(segments) - 1
     flat, B = _flat(vals, shape, m)
     # validate every case at once (Params accepts batched concrete leaves)
-    Params(segments, **{k: flat[k] for k in flat}, **({} if m else {"clearance": ()}))
+    every = Params(segments, **{k: flat[k] for k in flat}, **({} if m else {"clearance": ()}))
+    _check_walls(every, clearance_profile, contact_smoothing)
+    smoothing = check_smoothing(contact_smoothing)
     g = make_grid(segments, steps_per_unit, ncp_sweeps, ncp_polish, gauge="tilt_limit" in flat)
     N = _n_steps(length, g.steps_per_unit)
+    _chunk_size(checkpoint, N)  # validated like simulate's; no effect on a forward-only sweep
     win = length / 4 if window is None else float(window)
     w = int(round(win * g.steps_per_unit))
     if not (math.isfinite(win) and w >= 2 and 2 * w <= N):
@@ -474,7 +498,7 @@ def sweep(
     for c in range(n_chunks):
         sl = slice(c * chunk, (c + 1) * chunk)
         leaves = {k: put_cases(jnp.asarray(v[sl], dtype=dtype)) for k, v in flat.items()}
-        res = _chunk(leaves, forces, init, g, N, w, float(blowup), dtype)
+        res = _chunk(leaves, forces, init, g, N, w, float(blowup), dtype, smoothing, clearance_profile)
         outs.append(jax.tree_util.tree_map(np.asarray, res))
         report(min((c + 1) * chunk, B))
     res = {k: np.concatenate([o[k] for o in outs])[:B] for k in outs[0]}

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._params import Params, _float, _values
-from ._survey import COURSE_LENGTH, _angle_between, direction_to_tangent, tangent_to_angles, well_path
+from ._survey import COURSE_LENGTH, _angle_between, tangent_to_angles, well_path
 
 __all__ = ["Scales", "ScaledSetup", "from_physical", "FieldTrajectory", "to_field"]
 
@@ -50,7 +50,7 @@ class Scales(NamedTuple):
     force: Any
 
     @classmethod
-    def from_stiffness(cls, length, flexural_stiffness) -> "Scales":
+    def from_stiffness(cls, length, flexural_stiffness) -> Scales:
         """Scales of a BHA with ℓ1 = `length` [m] and EI = `flexural_stiffness` [N·m²]."""
         ell = _float(length)
         return cls(ell, 3.0 * _float(flexural_stiffness) / (ell * ell))
@@ -426,7 +426,8 @@ def to_field(traj, scales: Scales, azimuth0_deg=0.0, course_length=COURSE_LENGTH
 
     **Arguments:**
 
-    - `traj`: a `Trajectory` from `simulate`.
+    - `traj`: a `Trajectory` from `simulate`, or an `ExactTrajectory`
+      (``kinematics="exact"``: its exact path and true azimuths; `azimuth0_deg` must be 0).
     - `scales`: the run's `Scales` (from `from_physical` or `Scales.from_stiffness`).
     - `azimuth0_deg`: azimuth of the model's plane 2 (reference azimuth), degrees.
     - `course_length`: course length of the rates [m] (30 for °/30 m).
@@ -438,9 +439,7 @@ def to_field(traj, scales: Scales, azimuth0_deg=0.0, course_length=COURSE_LENGTH
     rate uses the unwrapped azimuth and is ill-conditioned in near-vertical hole.
     Jittable and differentiable.
     """
-    if hasattr(traj, "position"):
-        raise ValueError("to_field takes an angle-formulation Trajectory; for kinematics=\"exact\" use "
-                         "traj.well_path(scales.length) and its inclination/azimuth fields (radians)")
+    traj._check_azimuth0(azimuth0_deg)
     return _to_field(traj, scales, _float(azimuth0_deg), _float(course_length))
 
 
@@ -450,7 +449,7 @@ def _to_field(traj, scales, azimuth0_deg, course_length):
     path = well_path(traj, scales, azimuth0_deg=azimuth0_deg)
     md = path.md
     inc, azi = tangent_to_angles(path.tangent, az0)
-    bt = direction_to_tangent(traj.bit_direction, az0)
+    bt = traj._bit_tangent(az0)
     binc, bazi = tangent_to_angles(bt, az0)
     per = course_length * _DEG
     build = _derivative(inc, md) * per

@@ -15,7 +15,6 @@ def beam_solve(segments, g, f_rss, delta, q, f_contact):
     lam = s[-1]
     n = len(seg)
     g = np.asarray(g, float)
-    out = {}
     loads = [(delta, np.asarray(f_rss, float))] + [(s[i], np.asarray(f_contact[i], float)) for i in range(n - 1)]
     nodes = sorted(set([0.0, lam] + [x for x, _ in loads]))
     K = len(nodes) - 1
@@ -43,10 +42,14 @@ def beam_solve(segments, g, f_rss, delta, q, f_contact):
             A.append(row)
             b.append(rhs)
 
-        r, pp = basis(0, 0.0, 0); eq(r, -pp)
-        r, pp = basis(0, 0.0, 1); eq(r, g1 - pp)
-        r, pp = basis(K - 1, lam, 0); eq(r, cn - pp)
-        r, pp = basis(K - 1, lam, 2); eq(r, -pp)
+        r, pp = basis(0, 0.0, 0)
+        eq(r, -pp)
+        r, pp = basis(0, 0.0, 1)
+        eq(r, g1 - pp)
+        r, pp = basis(K - 1, lam, 0)
+        eq(r, cn - pp)
+        r, pp = basis(K - 1, lam, 2)
+        eq(r, -pp)
         for j in range(1, K):
             x = nodes[j]
             for d in range(3):

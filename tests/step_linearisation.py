@@ -26,6 +26,7 @@ import numpy as np
 
 import bpm_jax as bpm
 
+
 def _base_state(params, spu, curvature, tilt, contact_force):
     st = bpm.init_state(params, spu)
     h = 1.0 / spu

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
+from beam_reference import beam_solve
 
 import bpm_jax as bpm
-from beam_reference import beam_solve
 
 
 def _random_case(rng, n):

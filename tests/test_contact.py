@@ -5,7 +5,7 @@ import pytest
 from jax.test_util import check_grads
 
 import bpm_jax as bpm
-from bpm_jax._contact import isotropic_compliance
+from bpm_jax.contact import isotropic_compliance
 
 
 def kkt_violation(q, C, R, F):

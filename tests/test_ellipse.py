@@ -5,11 +5,13 @@ import pytest
 from jax.test_util import check_grads
 from scipy.optimize import minimize, minimize_scalar
 
-from bpm_jax._contact import contact_residual, isotropic_compliance, solve_contact
-from bpm_jax._ellipse import (
+from bpm_jax.contact import (
+    contact_residual,
     ellipse_contact_residual,
     ellipse_support,
+    isotropic_compliance,
     project_ellipse,
+    solve_contact,
     solve_contact_ellipse,
 )
 
@@ -143,7 +145,7 @@ def _brute_contact(q, Cb, axes, angle):
 @pytest.mark.parametrize("m", [1, 2, 3])
 def test_solver_against_brute_force(m):
     rng = np.random.default_rng(10 + m)
-    for trial in range(4):
+    for _ in range(4):
         Cb = _symmetric_blocks(m, rng)
         a = rng.uniform(1.0, 2.0, m)
         axes = np.stack([a, a * rng.uniform(0.2, 1.0, m)], axis=-1)

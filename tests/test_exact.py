@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import bpm_jax as bpm
-from bpm_jax._exact import high_side_toolface, initial_frame, simulate_exact
+from bpm_jax import high_side_toolface, initial_frame, simulate_exact
 
 SPU = 20
 L = 12.0

@@ -8,8 +8,8 @@ import pytest
 from jax.test_util import check_grads
 
 import bpm_jax as bpm
-from bpm_jax._contact import isotropic_compliance
 from bpm_jax._rollout import _chunk_size
+from bpm_jax.contact import isotropic_compliance
 
 # Transformation checks on a BHA with a single (ideal) stabilizer: cheap to compile, and
 # still delays, the stiff bit law, gravity, walk and flip. Gradients through the contact

@@ -170,3 +170,29 @@ def test_inverse_validation(hidden):
         fit_params(BENCH, prof, rss, which=("walk", "walk"), steps_per_unit=SPU)
     with pytest.raises(ValueError, match="DirectionRecord"):
         fit_params(BENCH, hidden, rss, steps_per_unit=SPU)
+
+
+def test_planner_and_fitter_take_simulates_wall_options():
+    # a washout zone with soft walls: the fit recovers ηΠ from noise-free data only when
+    # the objective simulates the same walls (without the profile it is biased)
+    p = BENCH.replace(eta_pi=0.5, clearance=2e-3)
+    prof = bpm.ClearanceProfile.washout(2e-3, 6.0, 12.0, 4e-3, spacing=0.5, length=L)
+    rss = bpm.rss_piecewise((1.0, 7.0, 14.0), [(0.0, 0.0), (2e-2, -1e-2), (-1e-2, 2e-2), (0.0, 0.0)])
+    opts = dict(clearance_profile=prof, contact_smoothing=1e-4, initial_bit_inclination=(0.01, 0.0))
+    clean = bpm.simulate(p, rss, L, SPU, **opts)
+    assert np.max(np.abs(np.asarray(clean.contact_force))) > 0
+    xi = np.asarray(clean.xi)[::2]
+    obs = DirectionRecord(xi, np.asarray(clean.hole_inclination)[::2], np.asarray(clean.hole_azimuth_arc)[::2])
+    start = p.replace(eta_pi=0.4)
+    fit = fit_params(start, obs, rss, which=("eta_pi",), length=L, steps_per_unit=SPU, **opts)
+    assert fit.converged and abs(float(fit.estimates["eta_pi"]) - 0.5) < 1e-6
+    np.testing.assert_allclose(fit.trajectory.hole_direction, bpm.simulate(fit.params, rss, L, SPU, **opts).hole_direction)
+    plain = fit_params(start, obs, rss, which=("eta_pi",), length=L, steps_per_unit=SPU)
+    assert abs(float(plain.estimates["eta_pi"]) - 0.5) > 1e3 * abs(float(fit.estimates["eta_pi"]) - 0.5)
+    # the planner's forward run is simulate's with the same options
+    target = SteeringTarget(final_direction=np.asarray(clean.hole_direction)[-1])
+    plan = plan_rss(p, target, L, SPU, intervals=4, max_steps=5, **opts)
+    np.testing.assert_allclose(plan.trajectory.hole_direction,
+                               bpm.simulate(p, plan.schedule, L, SPU, **opts).hole_direction)
+    with pytest.raises(ValueError, match="stabilizer columns"):
+        plan_rss(p, target, L, SPU, intervals=4, clearance_profile=bpm.ClearanceProfile.constant(np.ones(3) * 1e-3))

@@ -10,12 +10,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from compile_count import count_compiles
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from step_linearisation import steady_state_at_start, step_map_roots
 
 import bpm_jax as bpm
-from compile_count import count_compiles
-from step_linearisation import step_map_roots, steady_state_at_start
 
 DEG = np.pi / 180
 # a few fixed BHA structures (segments are static: each tuple is one compile)

@@ -3,8 +3,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from bpm_jax._ellipse import solve_contact_ellipse
 from bpm_jax._profile import ClearanceProfile, stabilizer_clearances
+from bpm_jax.contact import solve_contact_ellipse
 
 
 def _random_profile(kind="linear", K=9, m=3, seed=0):

@@ -15,6 +15,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 import bpm_jax as bpm  # noqa: E402
+
 try:  # run from the repository root (python -m pytest, PYTHONPATH=.)
     from tests.reference_dde import _LAM, _LAM_K, _S1, coefficients, reference_ideal_two_stabilizer
 except ImportError:  # pytest's rootdir-less import mode puts tests/ itself on sys.path

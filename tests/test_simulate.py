@@ -2,9 +2,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from beam_reference import beam_solve
 
 import bpm_jax as bpm
-from beam_reference import beam_solve
 
 
 def bench(eta_pi=0.5, clearance=1e-3, weight=2.45e-3, walk=0.0, flip=0.0, epsilon=0.1):
@@ -280,7 +280,8 @@ def test_vmap_matches_loop_over_params_and_forces():
     # per-step force arrays batch too
     arr = jnp.broadcast_to(fs[:, None, :], (3, 100, 2))
     b2 = jax.vmap(lambda f: bpm.simulate(bench(0.3), f, length=4.0, steps_per_unit=25).hole_direction)(arr)
-    np.testing.assert_allclose(np.asarray(b2[1]), np.asarray(bpm.simulate(bench(0.3), arr[1], length=4.0, steps_per_unit=25).hole_direction))
+    one = bpm.simulate(bench(0.3), arr[1], length=4.0, steps_per_unit=25)
+    np.testing.assert_allclose(np.asarray(b2[1]), np.asarray(one.hole_direction))
 
 
 def test_no_retrace_on_new_parameter_values():

@@ -146,3 +146,33 @@ def test_sharded_sweep_equals_single_device():
     for f in ("curvature", "growth_rate", "contact_fraction", "status"):
         # per-shard code is compiled for a smaller batch: equal up to rounding
         np.testing.assert_allclose(out["all"][f], out["one"][f], rtol=1e-9, atol=1e-14)
+
+
+def test_sweep_takes_simulates_wall_options():
+    # smoothing and a clearance profile go through the same step as simulate()
+    p = bpm.Params(segments=(1.0, 1.0, 1.0), eta_pi=0.3, walk=0.1, flip=0.05, weight=0.01, clearance=(0.01, 0.008))
+    rss = bpm.rss_step(1.0, (0.02, 0.006))
+    prof = bpm.ClearanceProfile.washout(np.array([0.006, 0.005]), 2.0, 3.0, 0.004, spacing=0.25, length=8.0,
+                                        minor_enlargement=0.002, angle=0.3)
+    etas = [0.25, 0.4]
+    for kw in (dict(contact_smoothing=1e-3), dict(clearance_profile=prof),
+               dict(clearance_profile=prof, contact_smoothing=1e-3)):
+        r = bpm.sweep(p, rss, 6.0, 20, grid={"eta_pi": etas}, window=1.0, **kw)
+        for i, e in enumerate(etas):
+            tr = bpm.simulate(p.replace(eta_pi=e), rss, 6.0, 20, **kw)
+            N = 120
+            F = np.linalg.norm(np.asarray(tr.contact_force), axis=-1)
+            np.testing.assert_allclose(r.final_direction[i], np.asarray(tr.hole_direction)[-1], rtol=1e-12, atol=1e-15)
+            np.testing.assert_allclose(r.max_contact_force[i], F[:N].max(axis=0), rtol=1e-12)
+            assert r.ncp_residual_max[i] == pytest.approx(np.asarray(tr.ncp_residual)[:N].max(), abs=1e-15)
+        assert np.all(r.max_contact_force > 0)
+
+
+def test_sweep_says_clearly_which_simulate_options_it_cannot_run():
+    p = bench(0.3, clearance=1e-3)
+    with pytest.raises(ValueError, match="angle kinematics"):
+        bpm.sweep(p, STEP, 4.0, 25, grid={"eta_pi": [0.2, 0.3]}, kinematics="exact")
+    with pytest.raises(ValueError, match="checkpoint"):
+        bpm.sweep(p, STEP, 4.0, 25, grid={"eta_pi": [0.2, 0.3]}, checkpoint=-2)
+    with pytest.raises(ValueError, match="rss_frame"):
+        bpm.sweep(p, STEP, 4.0, 25, grid={"eta_pi": [0.2, 0.3]}, rss_frame="toolface")

@@ -7,10 +7,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from test_survey import make_traj
 
 import bpm_jax as bpm
 from bpm_jax._units import Scales, from_physical, to_field
-from test_survey import make_traj
 
 D = math.pi / 180
 

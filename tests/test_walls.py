@@ -115,8 +115,16 @@ def test_elliptical_walls_with_exact_kinematics_and_in_a_sweep():
     sc = bpm.Scales.from_stiffness(3.66, 7.2e6)
     wp = bpm.well_path(tr, sc)  # the exact path itself, in metres
     np.testing.assert_allclose(np.stack([wp.north, wp.east, wp.tvd], -1), np.asarray(tr.position) * 3.66, rtol=1e-6)
-    with pytest.raises(ValueError, match="to_field"):
-        bpm.to_field(tr, sc)
+    ft = bpm.to_field(tr, sc)  # field units of the exact run: its own path and angles
+    np.testing.assert_allclose(ft.north, np.asarray(tr.position)[:, 0] * 3.66, rtol=1e-12)
+    np.testing.assert_allclose(ft.inclination, np.degrees(np.asarray(tr.hole_inclination)), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(ft.bit_inclination, np.degrees(np.asarray(tr.bit_inclination)), rtol=1e-12, atol=1e-12)
+    t = np.asarray(tr.hole_tangent)  # dogleg severity: the turning of the tangent per 30 m, by numpy
+    turn = np.arctan2(np.linalg.norm(np.cross(t[2:], t[:-2]), axis=-1), np.sum(t[2:] * t[:-2], axis=-1))
+    dls = np.degrees(turn / (2 * 3.66 / 50)) * 30.0
+    np.testing.assert_allclose(np.asarray(ft.dls)[1:-1][10:-10], dls[10:-10], rtol=2e-2, atol=1e-3)
+    with pytest.raises(ValueError, match="true azimuths"):
+        bpm.to_field(tr, sc, azimuth0_deg=10.0)
     assert float(tr.ncp_residual.max()) < 1e-8  # (the elliptical polish stalls near 1e-9 at some switches)
     # the two kinematics start alike (they part at second order in the angles, test_exact.py)
     np.testing.assert_allclose(tr.hole_inclination[:50], ang.hole_inclination[:50], atol=1e-4)
@@ -136,8 +144,6 @@ def test_wall_options_validation():
     p = bpm.Params(clearance=(0.01, 0.01), segments=(1.0, 1.0, 1.0))
     with pytest.raises(ValueError, match="stabilizer columns"):
         bpm.simulate(p, jnp.zeros(2), 2.0, 50, clearance_profile=bpm.ClearanceProfile.constant(jnp.ones(3) * 0.01))
-    with pytest.raises(ValueError, match="contact_smoothing"):
-        bpm.simulate(p.replace(clearance_minor=0.005), jnp.zeros(2), 2.0, 50, contact_smoothing=1e-3)
     with pytest.raises(ValueError, match="ClearanceProfile"):
         bpm.simulate(p, jnp.zeros(2), 2.0, 50, clearance_profile=0.01)
     with pytest.raises(ValueError, match="kinematics"):

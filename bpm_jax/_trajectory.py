@@ -1,0 +1,100 @@
+"""The angle kinematics' trajectory (`Trajectory`) and its assembly from step outputs."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from ._params import _float
+from ._step import StepOutput
+from ._survey import WellPath, _well_path, direction_to_tangent
+
+__all__ = ["Trajectory"]
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Trajectory:
+    """Simulated hole, sampled at the ``T = N + 1`` grid points ``ξ_j = j h``.
+
+    Angles are in radians; plane 2 is inclination, plane 3 the azimuthal arc
+    (azimuth change times sin of inclination). Values at a grid point where the
+    RSS force changes use the new force (right limits).
+
+    - `xi`: ``(T,)`` scaled borehole length ξ = L/ℓ1.
+    - `hole_inclination`, `hole_azimuth_arc`: ``(T,)`` hole direction at the bit Θ0.
+    - `bit_inclination`, `bit_azimuth_arc`: ``(T,)`` bit axis direction θ0.
+    - `bit_tilt`: ``(T, 2)`` ψ = θ0 − Θ0 (both planes).
+    - `contact_force`: ``(T, n-1, 2)`` wall force on each non-ideal stabilizer.
+    - `stabilizer_offset`: ``(T, n-1, 2)`` stabilizer offset δ from the hole centre.
+    - `chord_inclination`: ``(T, n, 2)`` chord mean directions ⟨Θ⟩_(k).
+    - `bit_force`, `bit_moment`, `ideal_force`: ``(T, 2)`` BHA statics outputs.
+    - `rss_force`: ``(T, 2)`` applied RSS force.
+    - `ncp_residual`: ``(T,)`` largest contact KKT residual of the step (scaled
+      length for the stabilizers, radians for the bit gauge).
+    - `gauge_force`: ``(T, 2)`` the part of `bit_force` carried by the bit gauge
+      (nonzero only while the tilt is saturated, |ψ| = ψ*); the cutters carry
+      ``bit_force − gauge_force``. Zero without a tilt limit.
+    """
+
+    xi: Any
+    hole_inclination: Any
+    hole_azimuth_arc: Any
+    bit_inclination: Any
+    bit_azimuth_arc: Any
+    bit_tilt: Any
+    contact_force: Any
+    stabilizer_offset: Any
+    chord_inclination: Any
+    bit_force: Any
+    bit_moment: Any
+    ideal_force: Any
+    rss_force: Any
+    ncp_residual: Any
+    gauge_force: Any = None
+
+    @property
+    def hole_direction(self):
+        """``(T, 2)`` Θ0 in both planes."""
+        return jnp.stack([self.hole_inclination, self.hole_azimuth_arc], axis=-1)
+
+    @property
+    def bit_direction(self):
+        """``(T, 2)`` θ0 in both planes."""
+        return jnp.stack([self.bit_inclination, self.bit_azimuth_arc], axis=-1)
+
+    def _check_azimuth0(self, azimuth0_deg):
+        pass  # any reference azimuth: the angle variables are relative to it
+
+    def _centreline(self, unit, azimuth0_deg, start) -> WellPath:
+        # the tangent of Θ0 integrated by the trapezoid rule (`bpm_jax.well_path`)
+        return _well_path(_float(self.xi), self.hole_direction, self.rss_force, unit, _float(azimuth0_deg), start)
+
+    def _bit_tangent(self, azimuth0):
+        return direction_to_tangent(self.bit_direction, azimuth0)
+
+
+def _trajectory(outs: StepOutput, forces, h, N, dtype) -> Trajectory:
+    xi = jnp.arange(N + 1, dtype=dtype) * h
+    Theta = outs.hole_direction
+    theta = outs.bit_direction
+    return Trajectory(
+        xi=xi,
+        hole_inclination=Theta[:, 0],
+        hole_azimuth_arc=Theta[:, 1],
+        bit_inclination=theta[:, 0],
+        bit_azimuth_arc=theta[:, 1],
+        bit_tilt=theta - Theta,
+        contact_force=outs.contact_force,
+        stabilizer_offset=outs.stabilizer_offset,
+        chord_inclination=outs.chords,
+        bit_force=outs.bit_force,
+        bit_moment=outs.bit_moment,
+        ideal_force=outs.ideal_force,
+        rss_force=forces,
+        ncp_residual=outs.ncp_residual,
+        gauge_force=outs.gauge_force,
+    )

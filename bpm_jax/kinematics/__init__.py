@@ -1,0 +1,124 @@
+"""How directions are represented: the kinematics strategies of the one rollout.
+
+The lateral model (statics, contact, bit law, delays of the chords) is shared; a
+kinematics says how the bit and hole directions are carried from step to step
+and what a trajectory records:
+
+- `Angles` (``kinematics="angles"``, the default): the seed's (inclination,
+  azimuthal arc) angle variables (`bpm_jax._step`).
+- `Exact` (``kinematics="exact"``): hole tangent and bit axis as unit 3-vectors in
+  a transported lateral frame (`bpm_jax._exact`): no singularity at vertical, the
+  position integrated exactly.
+
+Each is a frozen, hashable dataclass (static under `jax.jit`) with the same four
+methods, which `bpm_jax._rollout` composes into its one `lax.scan`:
+
+- `prepare(rss, initial_inclination, initial_bit_inclination, initial_azimuth,
+  dtype)`: Python-side validation of the start, returning the (traceable) start;
+- `init(params, grid, start, dtype)`: the state of a straight hole up to ξ = 0;
+- `step(params, model, state, force, remat)`: one step, ``(state, output)``;
+- `assemble(outputs, forces, grid, N, dtype, start)`: the trajectory of the ``N + 1``
+  outputs (`forces` the ``N + 1`` applied forces).
+
+A new representation is a new subclass, not a new rollout.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax.numpy as jnp
+
+from .._exact import _check_exact_inputs, _exact_step, assemble_exact, init_exact_state
+from .._options import _check_inputs
+from .._step import _step, init_state
+from .._trajectory import _trajectory
+
+__all__ = ["Kinematics", "Angles", "Exact", "as_kinematics", "KINEMATICS"]
+
+#: The string aliases of the kinematics objects.
+KINEMATICS = ("angles", "exact")
+
+
+class Kinematics:
+    """Base of the kinematics strategies (module docstring)."""
+
+    name = "abstract"
+
+    def prepare(self, rss, initial_inclination, initial_bit_inclination, initial_azimuth, dtype):
+        raise NotImplementedError  # pragma: no cover - interface
+
+    def init(self, params, grid, start, dtype):
+        raise NotImplementedError  # pragma: no cover - interface
+
+    def step(self, params, model, state, force, remat: bool):
+        raise NotImplementedError  # pragma: no cover - interface
+
+    def assemble(self, outs, forces, grid, N: int, dtype, start) -> Any:
+        raise NotImplementedError  # pragma: no cover - interface
+
+
+@dataclasses.dataclass(frozen=True)
+class Angles(Kinematics):
+    """The seed's angle variables: plane 2 inclination, plane 3 azimuthal arc. The
+    start is ``(initial_inclination, initial_bit_inclination)``; `initial_azimuth`
+    does not apply (the azimuth is relative)."""
+
+    name = "angles"
+
+    def prepare(self, rss, initial_inclination, initial_bit_inclination, initial_azimuth, dtype):
+        return _check_inputs(rss, initial_inclination, initial_bit_inclination, dtype)
+
+    def init(self, params, grid, start, dtype):
+        return init_state(params, grid.steps_per_unit, start[0], start[1], ncp_sweeps=grid.ncp_sweeps,
+                          ncp_polish=grid.ncp_polish, dtype=dtype, gauge=grid.gauge)
+
+    def step(self, params, model, state, force, remat: bool):
+        return _step(params, model, state, force, remat)
+
+    def assemble(self, outs, forces, grid, N: int, dtype, start):
+        return _trajectory(outs, forces, grid.h, N, dtype)
+
+
+@dataclasses.dataclass(frozen=True)
+class Exact(Kinematics):
+    """Exact 3D kinematics (`bpm_jax.simulate_exact` documents the frame). `rss_frame`:
+    ``"transported"`` (forces in the transported lateral frame) or ``"high_side"``
+    (forces as (high side, right side) of the current chord). The start is
+    ``(initial_inclination, initial_bit_inclination, initial_azimuth)``."""
+
+    rss_frame: str = "transported"  # "transported" or "high_side"
+    name = "exact"
+
+    def __post_init__(self):
+        if self.rss_frame not in ("transported", "high_side"):
+            raise ValueError(f"rss_frame must be 'transported' or 'high_side', got {self.rss_frame!r}")
+
+    def prepare(self, rss, initial_inclination, initial_bit_inclination, initial_azimuth, dtype):
+        init = _check_exact_inputs(rss, initial_inclination, initial_bit_inclination, initial_azimuth, dtype)
+        return (init[0], init[1], initial_azimuth)
+
+    def init(self, params, grid, start, dtype):
+        return init_exact_state(params, grid.steps_per_unit, start[0], start[2], start[1],
+                                ncp_sweeps=grid.ncp_sweeps, ncp_polish=grid.ncp_polish, dtype=dtype)
+
+    def step(self, params, model, state, force, remat: bool):
+        return _exact_step(params, model, state, force, remat, self.rss_frame == "high_side")
+
+    def assemble(self, outs, forces, grid, N: int, dtype, start):
+        return assemble_exact(outs, grid, N, dtype, jnp.asarray(start[2], dtype))
+
+
+def as_kinematics(kinematics, rss_frame: str = "transported") -> Kinematics:
+    """The kinematics object for a `Kinematics` or its alias ``"angles"`` / ``"exact"``
+    (with `rss_frame`, which applies to the exact kinematics only)."""
+    if isinstance(kinematics, Kinematics):
+        return kinematics
+    if kinematics == "angles":
+        if rss_frame != "transported":
+            Exact(rss_frame)  # validates the value
+        return Angles()
+    if kinematics == "exact":
+        return Exact(rss_frame)
+    raise ValueError(f'kinematics must be "angles", "exact" or a bpm_jax.kinematics.Kinematics, got {kinematics!r}')
