@@ -35,6 +35,10 @@ from ._inverse import PlanResult as PlanResult
 from ._inverse import SteeringTarget as SteeringTarget
 from ._inverse import fit_params as fit_params
 from ._inverse import plan_rss as plan_rss
+from ._observers import FinalState as FinalState
+from ._observers import Observer as Observer
+from ._observers import SaveAll as SaveAll
+from ._observers import StabilityMetrics as StabilityMetrics
 from ._params import Params as Params
 from ._profile import ClearanceProfile as ClearanceProfile
 from ._profile import stabilizer_clearances as stabilizer_clearances

@@ -90,7 +90,8 @@ from ._delay import constant_history, read_rows, write_row
 from ._options import _check_inputs
 from ._params import Params, _values
 from ._step import Grid, _as_direction, _kahan_add, _lateral_stages, _Model, _model, make_grid
-from ._survey import WellPath, direction_to_tangent, tangent_to_angles
+from ._survey import WellPath, direction_to_tangent, tangent_to_angles, tangent_to_direction
+from ._trajectory import TrajectoryBase, shared_outputs
 from .contact import CONTACT_NAME, check_smoothing
 
 __all__ = [
@@ -399,7 +400,7 @@ def _check_rss_frame(rss_frame) -> bool:
 # -- rollout ----------------------------------------------------------------------------------
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
-class ExactTrajectory:
+class ExactTrajectory(TrajectoryBase):
     """Hole simulated with exact directions, at the ``T = N + 1`` grid points.
 
     3-vectors are in (north, east, down); angles in radians; lateral 2-vectors are
@@ -426,6 +427,12 @@ class ExactTrajectory:
     - `ncp_residual`: ``(T,)`` largest contact KKT residual of the step.
     - `gauge_force`: ``(T, 2)`` part of the bit force carried by the bit gauge
       (zero unless `Params.tilt_limit` is set and saturates).
+    - `hole_direction`, `bit_direction`: ``(T, 2)`` the angle formulation's variables
+      (Θ2, Θ3) of `hole_tangent` and `bit_axis` (`bpm_jax.tangent_to_direction` with
+      the reference azimuth `initial_azimuth`): inclination in the vertical plane of
+      φ0 and azimuthal arc, as `Trajectory.hole_direction`; regular at vertical.
+      These are the fields every trajectory shares (`bpm_jax._trajectory`), e.g.
+      what `sweep`'s metrics reduce.
     """
 
     xi: Any
@@ -448,6 +455,8 @@ class ExactTrajectory:
     toolface: Any
     ncp_residual: Any
     gauge_force: Any
+    hole_direction: Any = None
+    bit_direction: Any = None
 
     @property
     def north(self):
@@ -480,7 +489,7 @@ class ExactTrajectory:
     def _centreline(self, unit, azimuth0_deg, start) -> WellPath:
         # the exact integrated position; its azimuths are true ones already
         self._check_azimuth0(azimuth0_deg)
-        wp = self.well_path(unit)
+        wp = ExactTrajectory.well_path(self, unit)
         return wp._replace(north=wp.north + start[0], east=wp.east + start[1], tvd=wp.tvd + start[2])
 
     def _bit_tangent(self, azimuth0):
@@ -527,14 +536,10 @@ def assemble_exact(outs: ExactStepOutput, grid: Grid, N: int, dtype, azimuth0) -
         bit_azimuth=bit_az,
         bit_tilt=outs.bit_tilt,
         chords=outs.chords,
-        contact_force=outs.contact_force,
-        stabilizer_offset=outs.stabilizer_offset,
-        bit_force=outs.bit_force,
-        bit_moment=outs.bit_moment,
-        ideal_force=outs.ideal_force,
         rss_force=outs.rss_force,
         frame=outs.frame,
         toolface=high_side_toolface(outs.frame),
-        ncp_residual=outs.ncp_residual,
-        gauge_force=outs.gauge_force,
+        hole_direction=tangent_to_direction(outs.hole_tangent, azimuth0),
+        bit_direction=tangent_to_direction(outs.bit_axis, azimuth0),
+        **shared_outputs(outs),
     )

@@ -10,6 +10,7 @@ import jax.numpy as jnp
 
 from ._actuation import per_step_forces
 from ._exact import ExactTrajectory
+from ._observers import Context, Observer, SaveAll, StabilityMetrics
 from ._options import DEFAULT_STEPS_PER_UNIT, _check_walls, _chunk_size, _n_steps
 from ._params import Params
 from ._step import _model, make_grid
@@ -37,7 +38,8 @@ def simulate(
     kinematics: Literal["angles", "exact"] | Kinematics = "angles",
     initial_azimuth=0.0,
     rss_frame: Literal["transported", "high_side"] = "transported",
-) -> Any:  # Trajectory, or ExactTrajectory for kinematics="exact"
+    observer: Observer | None = None,
+) -> Any:  # Trajectory, or ExactTrajectory for kinematics="exact"; what `observer` returns
     """Simulate the hole drilled from ξ = 0 to ξ = `length`.
 
     **Arguments:**
@@ -93,9 +95,15 @@ def simulate(
       are aliases of the strategy objects `bpm_jax.kinematics.Angles()` and
       `bpm_jax.kinematics.Exact(rss_frame)`, which may be passed instead; every
       kinematics runs through the same rollout (`bpm_jax.internal.rollout`).
+    - `observer`: static; what the rollout records. ``None`` (default) or
+      `bpm_jax.SaveAll()`: the trajectory. `bpm_jax.FinalState()`: only the step
+      output at ξ = `length` (a `StepOutput`/`ExactStepOutput`, the last sample of
+      the trajectory; memory O(1) in the length, e.g. for gradients of an end
+      state). `bpm_jax.StabilityMetrics(window, blowup)`: `sweep`'s metrics of this
+      one run (`bpm_jax._observers` documents the interface for your own).
 
     **Returns:** a `Trajectory` (an `ExactTrajectory` for the exact kinematics) with
-    ``N + 1`` samples. Works under `jax.jit`
+    ``N + 1`` samples, or what `observer` returns. Works under `jax.jit`
     (mark `length`, `steps_per_unit` static) and `jax.vmap` over any `Params`
     leaf and over the forces.
     """
@@ -108,8 +116,22 @@ def simulate(
     start = kin.prepare(rss, initial_inclination, initial_bit_inclination, initial_azimuth, dtype)
     chunk = _chunk_size(checkpoint, N)
     _check_walls(params, clearance_profile, contact_smoothing)
+    obs = _check_observer(observer, N)
     return _simulate(params, rss, start, grid, N, dtype, chunk, check_smoothing(contact_smoothing), clearance_profile,
-                     kin)
+                     kin, obs)
+
+
+def _check_observer(observer, N: int) -> Observer:
+    if observer is None:
+        return _SAVE_ALL
+    if not isinstance(observer, Observer):
+        raise ValueError(f"observer must be None or a bpm_jax observer (SaveAll, FinalState, StabilityMetrics), "
+                         f"got {observer!r}")
+    if isinstance(observer, StabilityMetrics) and not (isinstance(observer.window, int) and 2 <= observer.window
+                                                       and 2 * observer.window <= N):
+        raise ValueError(f"StabilityMetrics window = {observer.window!r} steps must be an integer from 2 to half "
+                         f"the run ({N} steps)")
+    return observer
 
 
 def simulate_exact(
@@ -189,20 +211,28 @@ def _scan_steps(body, state, forces, chunk):
 _ANGLES = Angles()
 
 
-@functools.partial(jax.jit, static_argnums=(3, 4, 5, 6, 9))
-def _simulate(params, rss, start, grid, N, dtype, chunk=None, smoothing=None, profile=None, kin: Kinematics = _ANGLES):
+_SAVE_ALL = SaveAll()
+
+
+@functools.partial(jax.jit, static_argnums=(3, 4, 5, 6, 9, 10))
+def _simulate(params, rss, start, grid, N, dtype, chunk=None, smoothing=None, profile=None, kin: Kinematics = _ANGLES,
+              observer: Observer = _SAVE_ALL):
     """The one rollout: `kin`'s state and step scanned over the per-step forces, the
-    walls and contact solve of `_model` inside every step, and `kin`'s trajectory."""
+    walls and contact solve of `_model` inside every step, and `observer` recording
+    (the trajectory by default, `bpm_jax._observers`)."""
     remat = chunk is not None  # a checkpointed rollout stores only each step's inputs
     forces = per_step_forces(rss, N, grid.h, dtype)
-    state = kin.init(params, grid, start, dtype)
+    ctx = Context(grid, N, dtype, kin, start)
+    carry = (kin.init(params, grid, start, dtype), observer.init(ctx))
     model = _model(params, grid, dtype, smoothing, profile)
 
-    def body(st, f):
-        return kin.step(params, model, st, f, remat)
+    def body(c, f):
+        st, acc = c
+        st2, out = kin.step(params, model, st, f, remat)
+        acc, saved = observer.update(acc, out, st.index, ctx)
+        return (st2, acc), saved
 
-    final, outs = _scan_steps(body, state, forces, chunk)
+    (final, acc), saved = _scan_steps(body, carry, forces, chunk)
     last = kin.step(params, model, final, forces[-1], False)[1]
-    outs = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]], axis=0), outs, last)
     f_all = jnp.concatenate([forces, forces[-1:]], axis=0)
-    return kin.assemble(outs, f_all, grid, N, dtype, start)
+    return observer.finalize(acc, saved, last, f_all, ctx)

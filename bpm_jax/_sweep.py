@@ -21,11 +21,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._actuation import per_step_forces
-from ._options import _check_inputs, _check_walls, _chunk_size, _n_steps
+from ._observers import StabilityMetrics
+from ._options import _check_walls, _chunk_size, _n_steps
 from ._params import LEAF_NAMES, PER_STABILIZER, Params
-from ._step import _model, _step, init_state, make_grid
+from ._rollout import _simulate
+from ._step import make_grid
 from .contact import check_smoothing
-from .kinematics import Angles, as_kinematics
+from .kinematics import as_kinematics
 
 __all__ = ["sweep", "SweepResult", "STATUS"]
 
@@ -233,131 +235,22 @@ def _flat(vals, shape, m):
 # -- the per-chunk computation --------------------------------------------------------------
 
 
-def _case_metrics(leaves, forces, init, grid, N, w, blowup, dtype, smoothing=None, profile=None):
-    m = len(grid.segments) - 1
-    kw = {k: v for k, v in leaves.items()}
-    if m == 0:
+def _case_params(leaves, grid):
+    kw = dict(leaves)
+    if len(grid.segments) == 1:
         kw["clearance"] = ()
-    params = Params(grid.segments, **kw)  # traced under vmap: not validated (done up front)
-    state = init_state(params, grid.steps_per_unit, init[0], init[1], ncp_sweeps=grid.ncp_sweeps,
-                       ncp_polish=grid.ncp_polish, dtype=dtype, gauge=grid.gauge)
-    model = _model(params, grid, dtype, smoothing, profile)
-    h = grid.h
-    j1, j2 = N - 2 * w, N - w
-
-    def clipped(x):
-        return jnp.where(jnp.isfinite(x), jnp.clip(x, -blowup, blowup), blowup)
-
-    def big(x):
-        return jnp.where(jnp.isfinite(x), jnp.clip(x, -1e6, 1e6), 0.0)
-
-    def norm(v):
-        s = jnp.sum(v * v, axis=-1)
-        return jnp.sqrt(jnp.where(s > 0, s, 1.0)) * (s > 0)
-
-    z2 = jnp.zeros(2, dtype)
-    zm = jnp.zeros(m, dtype)
-    zero = jnp.zeros((), dtype)
-    acc0 = dict(
-        psi_prev=z2, d1=zero, d2=zero, dref=zero, pmax=jnp.full(2, -jnp.inf, dtype), pmin=jnp.full(2, jnp.inf, dtype),
-        s0=zero, st=zero, stt=zero, sy=z2, sty=z2, contact=zm, fmax=zm, ncp=zero, bad=jnp.zeros((), bool),
-        jbad=jnp.asarray(N, jnp.int32),
-        # limit-cycle metrics: W1 means of κ and ψ, then crossings and extremes in W2
-        Theta_prev=z2, x_prev=z2, k1=z2, psi1=z2, kmax=jnp.full(2, -jnp.inf, dtype), kmin=jnp.full(2, jnp.inf, dtype),
-        ncross=z2, tfirst=z2, tlast=z2, rmax=zero, rmin=jnp.asarray(jnp.inf, dtype), sat=zero, gmax=zero,
-    )
-
-    def body(carry, f):
-        st, acc = carry
-        j = st.index
-        st2, out = _step(params, model, st, f)
-        Theta = out.hole_direction
-        psi = out.bit_direction - Theta
-        bad = ~(jnp.all(jnp.isfinite(Theta)) & jnp.all(jnp.isfinite(psi))) | (jnp.max(jnp.abs(psi)) > blowup)
-        Theta, psi = big(Theta), clipped(psi)
-        rate = jnp.where(j > 0, norm(psi - acc["psi_prev"]) / h, 0.0)
-        in1 = (j >= j1) & (j < j2)
-        in2 = j >= j2
-        t = (j - j2).astype(dtype) * h
-        fc = big(out.contact_force)
-        fn = norm(fc) if m else zm
-        kappa = jnp.where(j > 0, (Theta - acc["Theta_prev"]) / h, 0.0)
-        x = kappa - acc["k1"] / w  # deviation from the W1 mean curvature (W1 complete in W2)
-        cross = in2 & (j > j2) & (x * acc["x_prev"] < 0)
-        tc = t - h * x / jnp.where(cross, x - acc["x_prev"], 1.0)
-        r = norm(psi - acc["psi1"] / w)
-        gn = norm(big(out.gauge_force))
-        a = dict(
-            psi_prev=psi,
-            d1=jnp.where(in1, jnp.maximum(acc["d1"], rate), acc["d1"]),
-            d2=jnp.where(in2, jnp.maximum(acc["d2"], rate), acc["d2"]),
-            dref=jnp.maximum(acc["dref"], rate),
-            pmax=jnp.where(in2, jnp.maximum(acc["pmax"], psi), acc["pmax"]),
-            pmin=jnp.where(in2, jnp.minimum(acc["pmin"], psi), acc["pmin"]),
-            s0=acc["s0"] + in2,
-            st=acc["st"] + in2 * t,
-            stt=acc["stt"] + in2 * t * t,
-            sy=acc["sy"] + in2 * Theta,
-            sty=acc["sty"] + in2 * t * Theta,
-            contact=acc["contact"] + (fn > 0),
-            fmax=jnp.maximum(acc["fmax"], fn),
-            ncp=jnp.maximum(acc["ncp"], big(out.ncp_residual)),
-            bad=acc["bad"] | bad,
-            jbad=jnp.where(bad & ~acc["bad"], j, acc["jbad"]),
-            Theta_prev=Theta,
-            x_prev=x,
-            k1=acc["k1"] + in1 * kappa,
-            psi1=acc["psi1"] + in1 * psi,
-            kmax=jnp.where(in2, jnp.maximum(acc["kmax"], kappa), acc["kmax"]),
-            kmin=jnp.where(in2, jnp.minimum(acc["kmin"], kappa), acc["kmin"]),
-            ncross=acc["ncross"] + cross,
-            tfirst=jnp.where(cross & (acc["ncross"] == 0), tc, acc["tfirst"]),
-            tlast=jnp.where(cross, tc, acc["tlast"]),
-            rmax=jnp.where(in2, jnp.maximum(acc["rmax"], r), acc["rmax"]),
-            rmin=jnp.where(in2, jnp.minimum(acc["rmin"], r), acc["rmin"]),
-            sat=acc["sat"] + in2 * (gn > 0),
-            gmax=jnp.maximum(acc["gmax"], gn),
-        )
-        return (st2, a), None
-
-    (final, acc), _ = jax.lax.scan(body, (state, acc0), forces)
-    last = _step(params, model, final, forces[-1])[1]
-    Theta_end = big(last.hole_direction)
-    psi_end = clipped(last.bit_direction - last.hole_direction)
-    bad = acc["bad"] | ~jnp.all(jnp.isfinite(last.hole_direction)) | ~jnp.all(jnp.isfinite(last.bit_direction))
-    den = acc["s0"] * acc["stt"] - acc["st"] ** 2
-    curvature = (acc["s0"] * acc["sty"] - acc["st"] * acc["sy"]) / jnp.where(den > 0, den, 1.0)
-    tiny = jnp.finfo(dtype).tiny
-    growth = (jnp.log(acc["d2"] + tiny) - jnp.log(acc["d1"] + tiny)) / (w * h)
-    swing = acc["kmax"] - acc["kmin"]
-    c = jnp.argmax(swing)  # the plane where κ swings most
-    nc = acc["ncross"][c]
-    pitch = jnp.where(nc >= 3, 2.0 * (acc["tlast"][c] - acc["tfirst"][c]) / jnp.where(nc >= 3, nc - 1, 1.0), jnp.nan)
-    kamp = jnp.max(swing) / 2
-    return dict(
-        pitch=jnp.where(bad, jnp.nan, pitch),
-        curvature_amplitude=jnp.where(bad, 0.0, kamp),
-        spiral_radius=jnp.where(bad, 0.0, kamp * (pitch / (2 * jnp.pi)) ** 2),
-        circularity=jnp.where(bad | (acc["rmax"] <= 0), 0.0, acc["rmin"] / jnp.where(acc["rmax"] > 0, acc["rmax"], 1.0)),
-        saturated_fraction=jnp.where(bad, 0.0, acc["sat"] / w),
-        max_gauge_force=jnp.where(bad, 0.0, acc["gmax"]),
-        curvature=jnp.where(bad, 0.0, curvature),
-        final_direction=Theta_end,
-        final_tilt=psi_end,
-        growth_rate=growth,
-        settled=acc["d2"] <= 1e-6 * acc["dref"],
-        amplitude=jnp.where(bad, blowup, jnp.max(acc["pmax"] - acc["pmin"]) / 2),
-        contact_fraction=acc["contact"] / N,
-        max_contact_force=acc["fmax"],
-        ncp_residual_max=acc["ncp"],
-        blew_up=bad,
-        blowup_at=acc["jbad"].astype(dtype) * h,
-    )
+    return Params(grid.segments, **kw)  # traced under vmap: not validated (done up front)
 
 
-@functools.partial(jax.jit, static_argnums=(3, 4, 5, 7))
-def _chunk(leaves, forces, init, grid, N, w, blowup, dtype, smoothing=None, profile=None):
-    return jax.vmap(lambda lv: _case_metrics(lv, forces, init, grid, N, w, blowup, dtype, smoothing, profile))(leaves)
+@functools.partial(jax.jit, static_argnums=(3, 4, 5, 6, 9, 10))
+def _chunk(leaves, forces, start, grid, N, dtype, chunk, smoothing, profile, kin, observer):
+    """One chunk of cases: `simulate`'s rollout (`_rollout._simulate`) with the
+    `StabilityMetrics` observer, vmapped over the cases' leaves."""
+    def one(lv):
+        return _simulate(_case_params(lv, grid), forces, start, grid, N, dtype, chunk, smoothing, profile, kin,
+                         observer)
+
+    return jax.vmap(one)(leaves)
 
 
 # -- driver -------------------------------------------------------------------------------
@@ -434,12 +327,15 @@ def sweep(
     - `contact_smoothing`, `clearance_profile`: the walls, as for `simulate` (the
       same for every case; the profile's values may differ from call to call without
       a recompile). The step and its contact solve are `simulate`'s.
-    - `checkpoint`: accepted for `simulate`'s signature and checked, with no effect: a
-      sweep runs forward only and returns NumPy metrics (checkpointing only changes what
+    - `checkpoint`: as for `simulate`; a sweep runs forward only, where checkpointed
+      chunks give the same metrics bit for bit (checkpointing changes only what
       reverse mode stores).
-    - `kinematics`, `initial_azimuth`, `rss_frame`: only the angle kinematics (the
-      default) can be swept today: the metrics (curvature, pitch, spiral radius, tilt
-      rates) are reductions of the angle variables. ``kinematics="exact"`` raises.
+    - `kinematics`, `initial_azimuth`, `rss_frame`: as for `simulate`. Every case runs
+      `simulate`'s rollout with the `bpm_jax.internal.StabilityMetrics` observer, which
+      reduces the fields every trajectory shares: `hole_direction` Θ0 (for the exact
+      kinematics, the angle variables of its exact tangent), `bit_tilt` ψ, the
+      contact and gauge forces and the residual. The metrics equal the same
+      reductions of `simulate`'s trajectory for any of these options.
     - `blowup`: bit tilt |ψ| in radians counted as blow-up (default 1).
     - `rate_tol`: |growth rate| below which an oscillation counts as bounded.
 
@@ -448,9 +344,6 @@ def sweep(
     chunk (the last one is padded).
     """
     kin = as_kinematics(kinematics, rss_frame)
-    if not isinstance(kin, Angles):
-        raise ValueError("sweep runs the angle kinematics: its metrics are reductions of the angle variables "
-                         "(kinematics='exact' is not available in sweep; run simulate(kinematics='exact') per case)")
     segments, vals, shape = _cases(params, grid)
     m = len(segments) - 1
     flat, B = _flat(vals, shape, m)
@@ -460,7 +353,7 @@ def sweep(
     smoothing = check_smoothing(contact_smoothing)
     g = make_grid(segments, steps_per_unit, ncp_sweeps, ncp_polish, gauge="tilt_limit" in flat)
     N = _n_steps(length, g.steps_per_unit)
-    _chunk_size(checkpoint, N)  # validated like simulate's; no effect on a forward-only sweep
+    ckpt = _chunk_size(checkpoint, N)  # as simulate's; forward-only, so the metrics do not change
     win = length / 4 if window is None else float(window)
     w = int(round(win * g.steps_per_unit))
     if not (math.isfinite(win) and w >= 2 and 2 * w <= N):
@@ -471,7 +364,8 @@ def sweep(
     if isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
         raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
     dtype = jnp.result_type(float)
-    init = _check_inputs(rss, initial_inclination, initial_bit_inclination, dtype)
+    start = kin.prepare(rss, initial_inclination, initial_bit_inclination, initial_azimuth, dtype)
+    observer = StabilityMetrics(w, float(blowup))
     forces = per_step_forces(rss, N, g.h, dtype)
 
     devices = list(jax.devices() if devices is None else devices)
@@ -498,7 +392,7 @@ def sweep(
     for c in range(n_chunks):
         sl = slice(c * chunk, (c + 1) * chunk)
         leaves = {k: put_cases(jnp.asarray(v[sl], dtype=dtype)) for k, v in flat.items()}
-        res = _chunk(leaves, forces, init, g, N, w, float(blowup), dtype, smoothing, clearance_profile)
+        res = _chunk(leaves, forces, start, g, N, dtype, ckpt, smoothing, clearance_profile, kin, observer)
         outs.append(jax.tree_util.tree_map(np.asarray, res))
         report(min((c + 1) * chunk, B))
     res = {k: np.concatenate([o[k] for o in outs])[:B] for k in outs[0]}

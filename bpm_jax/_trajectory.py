@@ -1,4 +1,14 @@
-"""The angle kinematics' trajectory (`Trajectory`) and its assembly from step outputs."""
+"""The trajectory family: the fields every kinematics' trajectory shares, and the
+angle kinematics' `Trajectory` with its assembly from step outputs.
+
+Every trajectory (`Trajectory`, `bpm_jax.ExactTrajectory`) has the fields of
+`SHARED_FIELDS` with the same meaning and shapes, ``T = N + 1`` samples first:
+`xi`, `hole_direction` and `bit_direction` (``(T, 2)`` inclination in plane 2 and
+azimuthal arc in plane 3), `bit_tilt`, `contact_force`, `stabilizer_offset`,
+`bit_force`, `bit_moment`, `ideal_force`, `rss_force`, `ncp_residual`,
+`gauge_force`; and the methods `_centreline` and `_bit_tangent` that
+`bpm_jax.well_path` and `bpm_jax.to_field` call, so no caller branches on the type.
+"""
 
 from __future__ import annotations
 
@@ -12,12 +22,38 @@ from ._params import _float
 from ._step import StepOutput
 from ._survey import WellPath, _well_path, direction_to_tangent
 
-__all__ = ["Trajectory"]
+__all__ = ["Trajectory", "TrajectoryBase", "SHARED_FIELDS"]
+
+#: The fields (or properties) every kinematics' trajectory has (module docstring).
+SHARED_FIELDS = ("xi", "hole_direction", "bit_direction", "bit_tilt", "contact_force", "stabilizer_offset",
+                 "bit_force", "bit_moment", "ideal_force", "rss_force", "ncp_residual", "gauge_force")
+
+
+class TrajectoryBase:
+    """Base of the trajectories of every kinematics (module docstring)."""
+
+    def _check_azimuth0(self, azimuth0_deg):
+        raise NotImplementedError  # pragma: no cover - interface
+
+    def _centreline(self, unit, azimuth0_deg, start) -> WellPath:
+        """The hole centreline as a `WellPath` (`bpm_jax.well_path`)."""
+        raise NotImplementedError  # pragma: no cover - interface
+
+    def _bit_tangent(self, azimuth0):
+        """``(T, 3)`` unit bit axes in (north, east, down) (`bpm_jax.to_field`)."""
+        raise NotImplementedError  # pragma: no cover - interface
+
+
+def shared_outputs(outs) -> dict:
+    """The fields every trajectory takes unchanged from the step outputs."""
+    return dict(contact_force=outs.contact_force, stabilizer_offset=outs.stabilizer_offset, bit_force=outs.bit_force,
+                bit_moment=outs.bit_moment, ideal_force=outs.ideal_force, ncp_residual=outs.ncp_residual,
+                gauge_force=outs.gauge_force)
 
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
-class Trajectory:
+class Trajectory(TrajectoryBase):
     """Simulated hole, sampled at the ``T = N + 1`` grid points ``ξ_j = j h``.
 
     Angles are in radians; plane 2 is inclination, plane 3 the azimuthal arc
@@ -88,13 +124,7 @@ def _trajectory(outs: StepOutput, forces, h, N, dtype) -> Trajectory:
         bit_inclination=theta[:, 0],
         bit_azimuth_arc=theta[:, 1],
         bit_tilt=theta - Theta,
-        contact_force=outs.contact_force,
-        stabilizer_offset=outs.stabilizer_offset,
         chord_inclination=outs.chords,
-        bit_force=outs.bit_force,
-        bit_moment=outs.bit_moment,
-        ideal_force=outs.ideal_force,
         rss_force=forces,
-        ncp_residual=outs.ncp_residual,
-        gauge_force=outs.gauge_force,
+        **shared_outputs(outs),
     )

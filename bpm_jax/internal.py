@@ -13,8 +13,10 @@ modules they come from.
   maps and walls of a `Params`), `static_contact` (the static contact problem and
   its wall), `contact_walls` (the wall at a depth), `gauge_radius`.
 - **Rollout** (`bpm_jax._rollout`): `rollout(params, rss, start, grid, N, dtype,
-  chunk, smoothing, profile, kinematics)`, the one jitted scan; `scan_steps` (the
-  scan with optional checkpointed chunks).
+  chunk, smoothing, profile, kinematics, observer)`, the one jitted scan;
+  `scan_steps` (the scan with optional checkpointed chunks).
+- **Observers** (`bpm_jax._observers`): `Observer`, `Context`, `SaveAll`,
+  `FinalState`, `StabilityMetrics` (`sweep`'s metrics).
 - **Model pieces**: `bha_statics`, `contact_compliance`, `green` (statics),
   `bit_rate`, `hole_direction`, `rotate` (bit/rock law), `read_rows`, `write_row`,
   `constant_history` (the ring buffer), `RK_A`, `RK_B`, `RK_C`, `RK_GAMMA` (the
@@ -29,6 +31,7 @@ from ._integrator import GAMMA as RK_GAMMA
 from ._integrator import A as RK_A
 from ._integrator import B as RK_B
 from ._integrator import C as RK_C
+from ._observers import Context, FinalState, Observer, SaveAll, StabilityMetrics
 from ._rollout import _scan_steps as scan_steps
 from ._rollout import _simulate as rollout
 from ._step import Grid, gauge_radius, make_grid, static_contact
@@ -43,7 +46,7 @@ __all__ = [
     "contact_solve", "contact_residual", "Circle", "Ellipse", "Smoothed", "Wall",
     "Angles", "Exact", "Kinematics", "as_kinematics",
     "Grid", "make_grid", "step_model", "static_contact", "contact_walls", "gauge_radius",
-    "rollout", "scan_steps",
+    "rollout", "scan_steps", "Observer", "Context", "SaveAll", "FinalState", "StabilityMetrics",
     "bha_statics", "contact_compliance", "green", "bit_rate", "hole_direction", "rotate",
     "read_rows", "write_row", "constant_history", "RK_A", "RK_B", "RK_C", "RK_GAMMA", "per_step_forces",
 ]

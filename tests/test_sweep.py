@@ -18,6 +18,29 @@ def bench(eta_pi=0.2, **kw):
     return bpm.Params(**base)
 
 
+def _assert_reductions(r, i, tr, L, spu, w):
+    """sweep's metrics of case `i` against the same reductions of simulate's trajectory `tr`
+    (the fields every kinematics' trajectory shares)."""
+    Theta = np.asarray(tr.hole_direction)
+    psi = np.asarray(tr.bit_tilt)
+    F = np.linalg.norm(np.asarray(tr.contact_force)[:, 0], axis=-1)
+    N, nw = int(L * spu), int(w * spu)
+    np.testing.assert_allclose(r.final_direction[i], Theta[-1], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(r.final_tilt[i], psi[-1], rtol=1e-12, atol=1e-15)
+    assert r.contact_fraction[i, 0] == pytest.approx(np.mean(F[:N] > 0))
+    assert r.max_contact_force[i, 0] == pytest.approx(F[:N].max(), rel=1e-12)
+    assert r.ncp_residual_max[i] == pytest.approx(np.asarray(tr.ncp_residual)[:N].max(), abs=1e-15)
+    x = np.asarray(tr.xi)[N - nw:N]
+    for pl in range(2):
+        slope = np.polyfit(x, Theta[N - nw:N, pl], 1)[0]
+        assert r.curvature[i, pl] == pytest.approx(slope, rel=1e-7, abs=1e-12)
+    seg = psi[N - nw:N]
+    assert r.amplitude[i] == pytest.approx(np.max((seg.max(0) - seg.min(0)) / 2), rel=1e-12)
+    rate = np.linalg.norm(np.diff(psi[:N], axis=0), axis=-1) * spu  # rate at step j uses j-1, j
+    d1, d2 = rate[N - 2 * nw - 1:N - nw - 1].max(), rate[N - nw - 1:N - 1].max()
+    assert r.growth_rate[i] == pytest.approx(np.log(d2 / d1) / w, rel=1e-9)
+
+
 def test_metrics_equal_reductions_of_the_simulated_trajectory():
     # the on-the-fly reductions against the same quantities computed from simulate()
     cases = [bench(0.2, clearance=1e-2, weight=2.45e-3), bench(0.35, clearance=3e-3, walk=0.1),
@@ -26,26 +49,33 @@ def test_metrics_equal_reductions_of_the_simulated_trajectory():
     r = bpm.sweep(cases, STEP, L, spu, window=w)
     assert r.shape == (3,)
     for i, p in enumerate(cases):
-        tr = bpm.simulate(p, STEP, L, spu)
-        Theta = np.asarray(tr.hole_direction)
-        psi = np.asarray(tr.bit_tilt)
-        F = np.linalg.norm(np.asarray(tr.contact_force)[:, 0], axis=-1)
-        N, nw = int(L * spu), int(w * spu)
-        np.testing.assert_allclose(r.final_direction[i], Theta[-1], rtol=1e-12, atol=1e-15)
-        np.testing.assert_allclose(r.final_tilt[i], psi[-1], rtol=1e-12, atol=1e-15)
-        assert r.contact_fraction[i, 0] == pytest.approx(np.mean(F[:N] > 0))
-        assert r.max_contact_force[i, 0] == pytest.approx(F[:N].max(), rel=1e-12)
-        assert r.ncp_residual_max[i] == pytest.approx(np.asarray(tr.ncp_residual)[:N].max(), abs=1e-15)
-        x = np.asarray(tr.xi)[N - nw:N]
-        for pl in range(2):
-            slope = np.polyfit(x, Theta[N - nw:N, pl], 1)[0]
-            assert r.curvature[i, pl] == pytest.approx(slope, rel=1e-7, abs=1e-12)
-        seg = psi[N - nw:N]
-        assert r.amplitude[i] == pytest.approx(np.max((seg.max(0) - seg.min(0)) / 2), rel=1e-12)
-        rate = np.linalg.norm(np.diff(psi[:N], axis=0), axis=-1) * spu  # rate at step j uses j-1, j
-        d1, d2 = rate[N - 2 * nw - 1:N - nw - 1].max(), rate[N - nw - 1:N - 1].max()
-        assert r.growth_rate[i] == pytest.approx(np.log(d2 / d1) / w, rel=1e-9)
+        _assert_reductions(r, i, bpm.simulate(p, STEP, L, spu), L, spu, w)
     assert not r.blew_up.any()
+
+
+def test_exact_kinematics_sweep_equals_reductions_of_simulate():
+    # sweep runs simulate's rollout with a metrics observer, so the exact kinematics,
+    # an inclined start, a 3D force, walls and checkpointed chunks all come along
+    p = bench(0.3, clearance=4e-3, walk=0.1, flip=0.05, weight=2.45e-3)
+    prof = bpm.ClearanceProfile.washout(np.array([0.004]), 2.0, 4.0, 0.003, spacing=0.25, length=8.0)
+    rss = bpm.rss_step(1.0, (0.02, 0.008))
+    L, spu, w = 8.0, 25, 2.0
+    kw = dict(kinematics="exact", initial_inclination=0.6, initial_azimuth=0.4, clearance_profile=prof,
+              contact_smoothing=1e-4)
+    etas = [0.25, 0.4]
+    r = bpm.sweep(p, rss, L, spu, grid={"eta_pi": etas}, window=w, checkpoint=True, **kw)
+    for i, e in enumerate(etas):
+        tr = bpm.simulate(p.replace(eta_pi=e), rss, L, spu, **kw)
+        assert isinstance(tr, bpm.ExactTrajectory)
+        _assert_reductions(r, i, tr, L, spu, w)
+        # the exact trajectory's shared direction fields are the angle variables of its tangent
+        np.testing.assert_allclose(np.asarray(tr.hole_direction),
+                                   np.asarray(bpm.tangent_to_direction(tr.hole_tangent, 0.4)), rtol=0, atol=1e-15)
+    assert np.all(r.max_contact_force > 0)
+    # the exact and angle kinematics agree to ~1e-3 here (the arc variables' large-turn error)
+    ra = bpm.sweep(p, rss, L, spu, grid={"eta_pi": etas}, window=w, initial_inclination=0.6,
+                   clearance_profile=prof, contact_smoothing=1e-4)
+    np.testing.assert_allclose(r.final_direction, ra.final_direction, atol=2e-3)
 
 
 @pytest.mark.parametrize("eta_pi", [0.16, 0.25])
@@ -168,11 +198,30 @@ def test_sweep_takes_simulates_wall_options():
         assert np.all(r.max_contact_force > 0)
 
 
-def test_sweep_says_clearly_which_simulate_options_it_cannot_run():
+def test_sweep_checks_simulates_options_like_simulate():
     p = bench(0.3, clearance=1e-3)
-    with pytest.raises(ValueError, match="angle kinematics"):
-        bpm.sweep(p, STEP, 4.0, 25, grid={"eta_pi": [0.2, 0.3]}, kinematics="exact")
+    with pytest.raises(ValueError, match="kinematics"):
+        bpm.sweep(p, STEP, 4.0, 25, grid={"eta_pi": [0.2, 0.3]}, kinematics="euler")
     with pytest.raises(ValueError, match="checkpoint"):
         bpm.sweep(p, STEP, 4.0, 25, grid={"eta_pi": [0.2, 0.3]}, checkpoint=-2)
     with pytest.raises(ValueError, match="rss_frame"):
         bpm.sweep(p, STEP, 4.0, 25, grid={"eta_pi": [0.2, 0.3]}, rss_frame="toolface")
+
+
+def test_observers_of_the_one_rollout():
+    # FinalState is the trajectory's last sample; StabilityMetrics in simulate is sweep's case
+    p = bench(0.35, clearance=3e-3, walk=0.1)
+    L, spu, w = 6.0, 25, 2.0
+    tr = bpm.simulate(p, STEP, L, spu)
+    last = bpm.simulate(p, STEP, L, spu, observer=bpm.FinalState())
+    np.testing.assert_array_equal(np.asarray(last.hole_direction), np.asarray(tr.hole_direction)[-1])
+    np.testing.assert_array_equal(np.asarray(last.contact_force), np.asarray(tr.contact_force)[-1])
+    m = bpm.simulate(p, STEP, L, spu, observer=bpm.StabilityMetrics(int(w * spu)))
+    r = bpm.sweep([p], STEP, L, spu, window=w)
+    for k in ("curvature", "growth_rate", "amplitude", "final_tilt", "max_contact_force", "ncp_residual_max"):
+        # (one case unbatched against a vmapped chunk: the same operations, fused differently)
+        np.testing.assert_allclose(np.asarray(m[k]), getattr(r, k)[0], rtol=1e-12, atol=1e-16, err_msg=k)
+    with pytest.raises(ValueError, match="observer"):
+        bpm.simulate(p, STEP, L, spu, observer="final")
+    with pytest.raises(ValueError, match="window"):
+        bpm.simulate(p, STEP, L, spu, observer=bpm.StabilityMetrics(1000))

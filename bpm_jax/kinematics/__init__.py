@@ -18,7 +18,11 @@ methods, which `bpm_jax._rollout` composes into its one `lax.scan`:
 - `init(params, grid, start, dtype)`: the state of a straight hole up to ξ = 0;
 - `step(params, model, state, force, remat)`: one step, ``(state, output)``;
 - `assemble(outputs, forces, grid, N, dtype, start)`: the trajectory of the ``N + 1``
-  outputs (`forces` the ``N + 1`` applied forces).
+  outputs (`forces` the ``N + 1`` applied forces);
+- `directions(output, start)`: the angle view ``(Θ0, ψ)`` of one step output, the
+  hole direction (inclination in plane 2, azimuthal arc in plane 3, as
+  `Trajectory.hole_direction`) and the bit tilt, which kinematics-independent
+  observers (`sweep`'s metrics) reduce.
 
 A new representation is a new subclass, not a new rollout.
 """
@@ -33,6 +37,7 @@ import jax.numpy as jnp
 from .._exact import _check_exact_inputs, _exact_step, assemble_exact, init_exact_state
 from .._options import _check_inputs
 from .._step import _step, init_state
+from .._survey import tangent_to_direction
 from .._trajectory import _trajectory
 
 __all__ = ["Kinematics", "Angles", "Exact", "as_kinematics", "KINEMATICS"]
@@ -58,6 +63,9 @@ class Kinematics:
     def assemble(self, outs, forces, grid, N: int, dtype, start) -> Any:
         raise NotImplementedError  # pragma: no cover - interface
 
+    def directions(self, out, start):
+        raise NotImplementedError  # pragma: no cover - interface
+
 
 @dataclasses.dataclass(frozen=True)
 class Angles(Kinematics):
@@ -79,6 +87,9 @@ class Angles(Kinematics):
 
     def assemble(self, outs, forces, grid, N: int, dtype, start):
         return _trajectory(outs, forces, grid.h, N, dtype)
+
+    def directions(self, out, start):
+        return out.hole_direction, out.bit_direction - out.hole_direction
 
 
 @dataclasses.dataclass(frozen=True)
@@ -108,6 +119,11 @@ class Exact(Kinematics):
 
     def assemble(self, outs, forces, grid, N: int, dtype, start):
         return assemble_exact(outs, grid, N, dtype, jnp.asarray(start[2], dtype))
+
+    def directions(self, out, start):
+        # the angle formulation's variables of the exact tangent (`tangent_to_direction`),
+        # and the tilt P b − P T in the transported frame
+        return tangent_to_direction(out.hole_tangent, jnp.asarray(start[2], out.hole_tangent.dtype)), out.bit_tilt
 
 
 def as_kinematics(kinematics, rss_frame: str = "transported") -> Kinematics:
