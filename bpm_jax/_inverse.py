@@ -34,7 +34,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from typing import Any
+from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
@@ -42,11 +42,12 @@ import numpy as np
 import optax
 
 from ._actuation import RssSchedule, rss_piecewise
-from ._options import DEFAULT_STEPS_PER_UNIT, _check_inputs, _check_walls, _n_steps
+from ._options import DEFAULT_STEPS_PER_UNIT, _check_walls, _n_steps
 from ._params import Params, _values
-from ._rollout import Trajectory, simulate
+from ._rollout import simulate
 from ._survey import well_path
 from .contact import check_smoothing
+from .kinematics import Kinematics, as_kinematics
 
 __all__ = ["DirectionRecord", "SteeringTarget", "PlanResult", "FitResult", "plan_rss", "fit_params"]
 
@@ -131,11 +132,12 @@ class DirectionRecord:
         return cls((md - md[0]) / float(scales.length), d[:, 0], d[:, 1], weights)
 
     @classmethod
-    def from_trajectory(cls, trajectory: Trajectory, every: int = 1, weights=None, azimuth: bool = True):
-        """Stations at every `every`-th grid point of a simulated `Trajectory`."""
+    def from_trajectory(cls, trajectory, every: int = 1, weights=None, azimuth: bool = True):
+        """Stations at every `every`-th grid point of a simulated trajectory (any
+        kinematics: its shared `hole_direction`)."""
         sl = slice(None, None, int(every))
-        return cls(np.asarray(trajectory.xi)[sl], np.asarray(trajectory.hole_inclination)[sl],
-                   np.asarray(trajectory.hole_azimuth_arc)[sl] if azimuth else None, weights)
+        d = np.asarray(trajectory.hole_direction)[sl]
+        return cls(np.asarray(trajectory.xi)[sl], d[:, 0], d[:, 1] if azimuth else None, weights)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -184,9 +186,10 @@ class SteeringTarget:
             raise ValueError("a SteeringTarget needs a profile, a final_direction or an end_point")
 
 
-def _at_stations(trajectory: Trajectory, xi):
-    return jnp.stack([jnp.interp(xi, trajectory.xi, trajectory.hole_inclination),
-                      jnp.interp(xi, trajectory.xi, trajectory.hole_azimuth_arc)], axis=-1)
+def _at_stations(trajectory, xi):
+    # the field every kinematics' trajectory shares (`bpm_jax._trajectory.SHARED_FIELDS`)
+    d = trajectory.hole_direction
+    return jnp.stack([jnp.interp(xi, trajectory.xi, d[:, 0]), jnp.interp(xi, trajectory.xi, d[:, 1])], axis=-1)
 
 
 def _check_stations(survey: DirectionRecord, length: float, what: str):
@@ -298,7 +301,7 @@ class PlanResult:
     """
 
     schedule: RssSchedule
-    trajectory: Trajectory
+    trajectory: Any  # a Trajectory, or an ExactTrajectory for kinematics="exact"
     loss: float
     objective: float
     loss_history: np.ndarray
@@ -340,34 +343,42 @@ def _target_loss(traj, length, data):
     return total
 
 
-def _sim_options(data, sweeps, polish, checkpoint, smooth_on):
+def _sim_options(data, sim_key):
     """`simulate`'s keywords inside the planner's and the fitter's objectives: the
-    static ones from the cache key, the array ones (start directions, μ, the
-    clearance profile) from `data`, so new values reuse the compiled objective."""
+    static ones from the cache key (`_sim_key`), the array ones (start directions,
+    azimuth, μ, the clearance profile) from `data`, so new values reuse the compiled
+    objective."""
+    checkpoint, smooth_on, sweeps, polish, kin = sim_key
     return dict(initial_inclination=data["init"], initial_bit_inclination=data["bit_init"], ncp_sweeps=sweeps,
                 ncp_polish=polish, checkpoint=checkpoint, contact_smoothing=data["mu"] if smooth_on else None,
-                clearance_profile=data["clearance_profile"])
+                clearance_profile=data["clearance_profile"], kinematics=kin, initial_azimuth=data["azimuth"])
+
+
+def _sim_key(checkpoint, contact_smoothing, ncp_sweeps, ncp_polish, kin):
+    return (checkpoint, contact_smoothing is not None, int(ncp_sweeps), int(ncp_polish), kin)
 
 
 def _optional_array(x, dtype):
     return None if x is None else jnp.asarray(x, dtype)
 
 
-def _check_sim_options(params, initial_inclination, initial_bit_inclination, contact_smoothing, clearance_profile):
-    """The same checks `simulate` makes, before anything compiles."""
-    _check_inputs(jnp.zeros(2), initial_inclination, initial_bit_inclination, jnp.result_type(float))
+def _check_sim_options(params, initial_inclination, initial_bit_inclination, contact_smoothing, clearance_profile,
+                       kinematics="angles", rss_frame="transported", initial_azimuth=0.0):
+    """The same checks `simulate` makes, before anything compiles; returns the kinematics."""
+    kin = as_kinematics(kinematics, rss_frame)
+    kin.prepare(jnp.zeros(2), initial_inclination, initial_bit_inclination, initial_azimuth, jnp.result_type(float))
     _check_walls(params, clearance_profile, contact_smoothing)
     check_smoothing(contact_smoothing)
+    return kin
 
 
 @functools.lru_cache(maxsize=32)
 def _planner(segments, length, spu, limit, sim_key):
-    checkpoint, smooth_on, sweeps, polish = sim_key
 
     def loss(u, data):
         F = _forces_from_u(u, data["fmax"], limit)
         traj = simulate(data["params"], rss_piecewise(data["breaks"], F), length, spu,
-                        **_sim_options(data, sweeps, polish, checkpoint, smooth_on))
+                        **_sim_options(data, sim_key))
         target = _target_loss(traj, length, data)
         dF = (F[1:] - F[:-1]) / data["fmax"]
         objective = target + data["smooth"] * jnp.sum(dF * dF)
@@ -398,6 +409,9 @@ def plan_rss(
     ncp_polish: int = 10,
     initial_bit_inclination=None,
     clearance_profile=None,
+    kinematics: Literal["angles", "exact"] | Kinematics = "angles",
+    initial_azimuth=None,
+    rss_frame: Literal["transported", "high_side"] = "transported",
 ) -> PlanResult:
     """Plan a piecewise-constant RSS force schedule that steers the hole to `target`.
 
@@ -423,10 +437,14 @@ def plan_rss(
     - `max_steps`, `tol`: at most `max_steps` iterations; converged when the relative
       objective change is ≤ `tol` twice in a row or the objective fell by a factor `tol²`.
     - `checkpoint`, `contact_smoothing`, `ncp_sweeps`, `ncp_polish`,
-      `initial_bit_inclination`, `clearance_profile`: passed to `simulate`
-      (`contact_smoothing` may help where contact switches stall the search). The
-      targets are stated in the angle variables, so the planner simulates with
-      ``kinematics="angles"``.
+      `initial_bit_inclination`, `clearance_profile`, `kinematics`, `rss_frame`:
+      passed to `simulate` (`contact_smoothing` may help where contact switches
+      stall the search). The targets are stated in the angle variables (Θ2, Θ3) that
+      every trajectory shares (`hole_direction`; for ``kinematics="exact"`` those of
+      its exact tangent) and, for the end point, in the frame of `bpm.well_path`.
+    - `initial_azimuth`: the exact kinematics' reference azimuth φ0 (radians), as in
+      `simulate`; default (``None``): the target's `azimuth0_deg`, which must agree
+      with it where both are given (they name the same plane 2).
 
     **Returns:** a `PlanResult` (schedule, trajectory, losses, limit flags, convergence).
 
@@ -462,14 +480,22 @@ def plan_rss(
             and math.isfinite(smoothness) and smoothness >= 0):
         raise ValueError(f"smoothness must be a finite number ≥ 0, got {smoothness!r}")
     F0 = np.zeros((K, 2)) if initial_forces is None else _array("initial_forces", initial_forces, shape=(K, 2))
-    _check_sim_options(params, initial_inclination, initial_bit_inclination, contact_smoothing, clearance_profile)
+    az_target = math.radians(float(target.azimuth0_deg))
+    if initial_azimuth is None:
+        initial_azimuth = az_target
+    elif not math.isclose(float(initial_azimuth), az_target, abs_tol=1e-12) and float(target.azimuth0_deg) != 0.0:
+        raise ValueError(f"initial_azimuth = {float(initial_azimuth)!r} rad and the target's azimuth0_deg = "
+                         f"{float(target.azimuth0_deg)!r} name plane 2 differently; give one of them")
+    kin = _check_sim_options(params, initial_inclination, initial_bit_inclination, contact_smoothing,
+                             clearance_profile, kinematics, rss_frame, initial_azimuth)
     fmax_b = np.broadcast_to(fmax, (2,)).copy() if limit == "box" else fmax
 
     dtype = jnp.result_type(float)
     data: dict[str, Any] = dict(params=params, breaks=jnp.asarray(b, dtype), fmax=jnp.asarray(fmax_b, dtype),
                                 init=jnp.asarray(initial_inclination, dtype), smooth=jnp.asarray(smoothness, dtype),
                                 mu=jnp.asarray(1.0 if contact_smoothing is None else contact_smoothing, dtype),
-                                bit_init=_optional_array(initial_bit_inclination, dtype), clearance_profile=clearance_profile)
+                                bit_init=_optional_array(initial_bit_inclination, dtype), clearance_profile=clearance_profile,
+                                azimuth=jnp.asarray(initial_azimuth, dtype))
     if target.profile is not None:
         _check_stations(target.profile, length, "profile")
         data.update(profile_xi=jnp.asarray(target.profile.xi, dtype),
@@ -481,7 +507,7 @@ def plan_rss(
         data.update(end_point=jnp.asarray(target.end_point, dtype), end_w=jnp.asarray(target.end_point_weight, dtype),
                     az0=jnp.asarray(target.azimuth0_deg, dtype))
 
-    sim_key = (checkpoint, contact_smoothing is not None, int(ncp_sweeps), int(ncp_polish))
+    sim_key = _sim_key(checkpoint, contact_smoothing, ncp_sweeps, ncp_polish, kin)
     vg = _planner(params.segments, length, int(steps_per_unit), limit, sim_key)
     u0 = jnp.asarray(_u_from_forces(F0, fmax_b, limit), dtype)
     data["scale"] = jnp.asarray(1.0, dtype)
@@ -498,7 +524,8 @@ def plan_rss(
     # a plain forward run (compiled once per configuration, shared with the user's own calls)
     traj = simulate(params, schedule, length, steps_per_unit, initial_inclination=initial_inclination,
                     initial_bit_inclination=initial_bit_inclination, ncp_sweeps=ncp_sweeps, ncp_polish=ncp_polish,
-                    contact_smoothing=contact_smoothing, clearance_profile=clearance_profile)
+                    contact_smoothing=contact_smoothing, clearance_profile=clearance_profile, kinematics=kin,
+                    initial_azimuth=initial_azimuth)
     return PlanResult(schedule, traj, target_loss, objective, history * float(data["scale"]), at, converged,
                       len(history) - 1)
 
@@ -545,7 +572,7 @@ class FitResult:
     names: tuple
     covariance: np.ndarray
     residual_std: float
-    trajectory: Trajectory
+    trajectory: Any  # a Trajectory, or an ExactTrajectory for kinematics="exact"
     loss_history: np.ndarray
     converged: bool
     iterations: int
@@ -553,7 +580,6 @@ class FitResult:
 
 @functools.lru_cache(maxsize=32)
 def _fitter(segments, length, spu, which, shapes, sim_key):
-    checkpoint, smooth_on, sweeps, polish = sim_key
     sizes = [int(np.prod(s)) for s in shapes]
 
     def build(theta, p):
@@ -566,7 +592,7 @@ def _fitter(segments, length, spu, which, shapes, sim_key):
 
     def residuals(theta, data):
         traj = simulate(build(theta, data["params"]), data["rss"], length, spu,
-                        **_sim_options(data, sweeps, polish, checkpoint, smooth_on))
+                        **_sim_options(data, sim_key))
         err = _at_stations(traj, data["xi"]) - data["obs"]
         return (jnp.sqrt(data["w"]) * err).reshape(-1)
 
@@ -611,6 +637,9 @@ def fit_params(
     ncp_polish: int = 10,
     initial_bit_inclination=None,
     clearance_profile=None,
+    kinematics: Literal["angles", "exact"] | Kinematics = "angles",
+    initial_azimuth=0.0,
+    rss_frame: Literal["transported", "high_side"] = "transported",
 ) -> FitResult:
     """Fit chosen `Params` leaves to an observed direction record under a known schedule.
 
@@ -631,8 +660,11 @@ def fit_params(
       clearance, rss_position``.
     - `length`: hole length to simulate; default: the last station rounded up to the grid.
     - `steps_per_unit`, `initial_inclination`, `initial_bit_inclination`, `checkpoint`,
-      `contact_smoothing`, `clearance_profile`, `ncp_sweeps`, `ncp_polish`: as in
-      `simulate` (with ``kinematics="angles"``: the record is in the angle variables).
+      `contact_smoothing`, `clearance_profile`, `ncp_sweeps`, `ncp_polish`,
+      `kinematics`, `initial_azimuth`, `rss_frame`: as in `simulate`. The record is
+      compared with the trajectory's `hole_direction`, the angle variables every
+      kinematics shares (for ``"exact"``, those of the exact tangent about
+      `initial_azimuth`).
     - `optimizer`, `max_steps`, `tol`: as in `plan_rss`.
 
     **Returns:** a `FitResult`: estimates, Gauss–Newton standard errors
@@ -661,7 +693,8 @@ def fit_params(
     _n_steps(length, steps_per_unit)
     length = float(length)
     _check_stations(observed, length, "observed")
-    _check_sim_options(params, initial_inclination, initial_bit_inclination, contact_smoothing, clearance_profile)
+    kin = _check_sim_options(params, initial_inclination, initial_bit_inclination, contact_smoothing,
+                             clearance_profile, kinematics, rss_frame, initial_azimuth)
 
     dtype = jnp.result_type(float)
     start, shapes, names = [], [], []
@@ -683,8 +716,9 @@ def fit_params(
     data = dict(params=params, rss=rss, init=jnp.asarray(initial_inclination, dtype),
                 xi=jnp.asarray(observed.xi, dtype), obs=jnp.asarray(observed.direction, dtype),
                 w=jnp.asarray(w, dtype), mu=jnp.asarray(1.0 if contact_smoothing is None else contact_smoothing, dtype),
-                bit_init=_optional_array(initial_bit_inclination, dtype), clearance_profile=clearance_profile)
-    sim_key = (checkpoint, contact_smoothing is not None, int(ncp_sweeps), int(ncp_polish))
+                bit_init=_optional_array(initial_bit_inclination, dtype), clearance_profile=clearance_profile,
+                azimuth=jnp.asarray(initial_azimuth, dtype))
+    sim_key = _sim_key(checkpoint, contact_smoothing, ncp_sweeps, ncp_polish, kin)
     vg, jr, natural, build = _fitter(params.segments, length, int(steps_per_unit), which, tuple(shapes), sim_key)
     u0 = jnp.asarray(np.concatenate([_to_u(n, s) for n, s in zip(which, start)]), dtype)
     data["scale"] = jnp.asarray(1.0, dtype)
@@ -710,6 +744,7 @@ def fit_params(
         i += size
     traj = simulate(fitted, rss, length, steps_per_unit, initial_inclination=initial_inclination,
                     initial_bit_inclination=initial_bit_inclination, ncp_sweeps=ncp_sweeps, ncp_polish=ncp_polish,
-                    contact_smoothing=contact_smoothing, clearance_profile=clearance_profile)
+                    contact_smoothing=contact_smoothing, clearance_profile=clearance_profile, kinematics=kin,
+                    initial_azimuth=initial_azimuth)
     return FitResult(fitted, estimates, errors, tuple(names), cov, math.sqrt(sigma2), traj,
                      history * float(data["scale"]), converged, len(history) - 1)

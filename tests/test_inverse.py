@@ -196,3 +196,34 @@ def test_planner_and_fitter_take_simulates_wall_options():
                                bpm.simulate(p, plan.schedule, L, SPU, **opts).hole_direction)
     with pytest.raises(ValueError, match="stabilizer columns"):
         plan_rss(p, target, L, SPU, intervals=4, clearance_profile=bpm.ClearanceProfile.constant(np.ones(3) * 1e-3))
+
+
+def test_planner_and_fitter_take_the_exact_kinematics():
+    # data from the exact kinematics, inclined and off north: planning and fitting with
+    # kinematics="exact" recover the hidden schedule and ηΠ; the angle kinematics cannot
+    p = bpm.Params(segments=(1.0,), rss_position=0.3, eta_pi=0.5, epsilon=0.1, weight=2.45e-3, clearance=())
+    rss = bpm.rss_piecewise(BREAKS, FIG331)
+    kw = dict(kinematics="exact", initial_inclination=0.5, initial_azimuth=0.7)
+    true = bpm.simulate(p, rss, L, SPU, **kw)
+    record = DirectionRecord.from_trajectory(true)
+    res = plan_rss(p, SteeringTarget(profile=record), L, SPU, intervals=4, **kw)
+    assert isinstance(res.trajectory, bpm.ExactTrajectory) and res.converged
+    np.testing.assert_allclose(np.asarray(res.schedule.forces), FIG331, rtol=0, atol=1e-8)
+    angles = plan_rss(p, SteeringTarget(profile=record), L, SPU, intervals=4, initial_inclination=0.5)
+    assert np.abs(np.asarray(angles.schedule.forces) - FIG331).max() > 1e2 * np.abs(
+        np.asarray(res.schedule.forces) - FIG331).max()
+    fit = fit_params(p.replace(eta_pi=0.4), DirectionRecord.from_trajectory(true, every=2), rss, length=L,
+                     steps_per_unit=SPU, **kw)
+    assert fit.converged and abs(float(fit.estimates["eta_pi"]) - 0.5) < 1e-7
+    # an end point in the frame of well_path: initial_azimuth comes from the target's azimuth0_deg
+    wp = bpm.well_path(true)
+    end = np.array([wp.north[-1], wp.east[-1], wp.tvd[-1]])
+    target = SteeringTarget(end_point=end, final_direction=np.asarray(true.hole_direction)[-1],
+                            azimuth0_deg=float(np.degrees(0.7)))
+    res = plan_rss(p, target, L, SPU, intervals=4, kinematics="exact", initial_inclination=0.5)
+    wp = bpm.well_path(res.trajectory)
+    assert np.linalg.norm(np.array([wp.north[-1], wp.east[-1], wp.tvd[-1]]) - end) < 1e-3
+    with pytest.raises(ValueError, match="azimuth"):
+        plan_rss(p, target, L, SPU, intervals=4, kinematics="exact", initial_azimuth=0.2)
+    with pytest.raises(ValueError, match="kinematics"):
+        fit_params(p, record, rss, length=L, steps_per_unit=SPU, kinematics="euler")
