@@ -63,17 +63,23 @@ def _run(sc, out: Path) -> list[Path]:
     from ._survey import survey, well_path, write_survey_csv
     from ._units import to_field
 
-    tr = simulate(sc.params, sc.rss, sc.length, sc.steps_per_unit, initial_inclination=sc.initial_inclination)
+    tr = simulate(sc.params, sc.rss, sc.length, sc.steps_per_unit, initial_inclination=sc.initial_inclination,
+                  **sc.options)
     written = []
-    cols = dict(xi=tr.xi, hole_inclination=tr.hole_inclination, hole_azimuth_arc=tr.hole_azimuth_arc,
-                bit_inclination=tr.bit_inclination, bit_azimuth_arc=tr.bit_azimuth_arc,
+    # the fields every kinematics' trajectory shares (Θ0, θ0 in the angle variables about plane 2)
+    hole, bit = np.asarray(tr.hole_direction), np.asarray(tr.bit_direction)
+    cols = dict(xi=tr.xi, hole_inclination=hole[:, 0], hole_azimuth_arc=hole[:, 1],
+                bit_inclination=bit[:, 0], bit_azimuth_arc=bit[:, 1],
                 bit_tilt_2=tr.bit_tilt[:, 0], bit_tilt_3=tr.bit_tilt[:, 1],
                 rss_force_2=tr.rss_force[:, 0], rss_force_3=tr.rss_force[:, 1], ncp_residual=tr.ncp_residual)
+    if sc.exact:  # the exact path and true angles
+        cols.update(north=tr.north, east=tr.east, tvd=tr.tvd, true_inclination=tr.hole_inclination,
+                    true_azimuth=tr.hole_azimuth)
     for i in range(sc.params.n_nonideal):
         cols[f"contact_force_{i + 1}_2"] = tr.contact_force[:, i, 0]
         cols[f"contact_force_{i + 1}_3"] = tr.contact_force[:, i, 1]
     if sc.scales is not None:
-        f = to_field(tr, sc.scales, azimuth0_deg=sc.azimuth_deg)
+        f = to_field(tr, sc.scales, azimuth0_deg=sc.path_azimuth_deg)
         cols.update(md_m=f.md, tvd_m=f.tvd, north_m=f.north, east_m=f.east, inclination_deg=f.inclination,
                     azimuth_deg=f.azimuth, dls_deg_per_30m=f.dls, rss_force_2_kn=f.rss_force[:, 0],
                     rss_force_3_kn=f.rss_force[:, 1])
@@ -87,7 +93,7 @@ def _run(sc, out: Path) -> list[Path]:
     fig.tight_layout()
     fig.savefig(out / "step_response.png", dpi=110)
     written.append(out / "step_response.png")
-    path = well_path(tr, sc.scales, azimuth0_deg=sc.azimuth_deg)
+    path = well_path(tr, sc.scales, azimuth0_deg=sc.path_azimuth_deg)
     fig = plot.well_path(path, units="m" if sc.scales is not None else "ℓ1")
     fig.tight_layout()
     fig.savefig(out / "well_path.png", dpi=110)
@@ -97,10 +103,10 @@ def _run(sc, out: Path) -> list[Path]:
         total = float(tr.xi[-1]) * float(sc.scales.length)
         interval = min(sc.survey_interval_m, total)
         written.append(Path(write_survey_csv(out / "survey.csv", survey(tr, sc.scales, interval,
-                                                                        azimuth0_deg=sc.azimuth_deg))))
+                                                                        azimuth0_deg=sc.path_azimuth_deg))))
     res = float(np.max(np.asarray(tr.ncp_residual)))
-    print(f"{sc.title}: ξ = {sc.length:g}, final Θ0 = ({float(tr.hole_inclination[-1]):.6g}, "
-          f"{float(tr.hole_azimuth_arc[-1]):.6g}) rad, contact residual max {res:.2e}")
+    print(f"{sc.title}: ξ = {sc.length:g}, final Θ0 = ({float(hole[-1, 0]):.6g}, "
+          f"{float(hole[-1, 1]):.6g}) rad, contact residual max {res:.2e}")
     return written
 
 
@@ -119,7 +125,7 @@ def _sweep(sc, out: Path, quiet: bool) -> list[Path]:
     opts = dict(sc.sweep_options)
     length = opts.pop("length", sc.length)
     res = sweep(sc.params, sc.rss, length, sc.steps_per_unit, grid=sc.sweep_grid, progress=not quiet,
-                initial_inclination=sc.initial_inclination, **opts)
+                initial_inclination=sc.initial_inclination, **opts, **sc.options)
     names = list(sc.sweep_grid)
     idx = np.ndindex(*res.shape)
     rows = []
@@ -173,9 +179,20 @@ def _stability(sc, out: Path, contact=None) -> list[Path]:
 
     from . import plot
     from ._stability import onset_curve
+    from ._steady import check_steady_options
 
     opts = dict(sc.stability)
     contact = contact or opts["contact"]
+    try:
+        check_steady_options(sc.options.get("clearance_profile"), what="the linear stability analysis")
+    except ValueError as err:
+        raise SystemExit(f"bpm-jax stability: {err}") from None
+    if sc.exact:
+        print("note: the linear analysis is the same for both kinematics (they linearise to the same lateral "
+              "equations about a straight hole); kinematics = \"exact\" applies to run and sweep")
+    if "contact_smoothing" in sc.options:
+        print("note: the onsets linearise the exact (Signorini) contact law; contact_smoothing applies to run "
+              "and sweep")
     force = opts["force"] if contact == "steady" else None
     curves = [onset_curve(sc.params, name, vals, contact=contact, rss=force,
                           eta_pi_range=opts["eta_pi_range"], n=opts["n"])

@@ -495,6 +495,11 @@ class ExactTrajectory(TrajectoryBase):
     def _bit_tangent(self, azimuth0):
         return self.bit_axis
 
+    def _plane2_direction(self, azimuth0_deg):
+        # the true azimuths: the angle variables of the tangent about north
+        self._check_azimuth0(azimuth0_deg)
+        return tangent_to_direction(self.hole_tangent, 0.0), 0.0
+
 
 def _check_exact_inputs(rss, initial_inclination, initial_bit_inclination, initial_azimuth, dtype):
     """Concrete-value checks (Python side; traced values pass)."""

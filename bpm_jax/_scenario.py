@@ -22,8 +22,27 @@ grid (``[sweep]``)::
     length = 10.0                 # scaled (or length_m)
     steps_per_unit = 50
     initial_inclination_deg = 0.0 # or initial_inclination [rad]
-    azimuth_deg = 0.0             # reference azimuth of plane 2 (surveys)
+    azimuth_deg = 0.0             # reference azimuth of plane 2 (surveys; the exact
+                                  # kinematics' initial_azimuth)
     snap = false                  # round BHA lengths to the grid if they miss it
+    kinematics = "angles"         # angles | exact (simulate's kinematics)
+    rss_frame = "transported"     # exact only: transported | high_side
+    contact_smoothing = 1e-4      # optional soft walls, μ in units of F* (physical:
+                                  # contact_smoothing_kn)
+    ncp_sweeps = 2                # contact solver iterations (simulate's defaults)
+    ncp_polish = 10
+    initial_bit_inclination_deg = 0.0  # optional (or initial_bit_inclination [rad])
+    [profile]                     # optional clearance profile along depth (replaces the
+    kind = "washout"              # [params] clearances): washout | samples
+    start = 2.0                   # washout zone [start, end) (scaled, or start_m, end_m)
+    end = 4.0
+    enlargement = 0.004           # added to the major semi-axis (or enlargement_m)
+    minor_enlargement = 0.0       # optional (default: enlargement; or _m)
+    spacing = 0.25                # grid of the profile (or spacing_m); also length(_m)
+    angle_deg = 0.0               # optional major-axis direction, per stabilizer or one
+    # kind = "samples": depths (or depths_m), major (or major_m): one row per depth
+    # (one value per non-ideal stabilizer), optional minor(_m), angle_deg, and
+    # interpolation = "linear" | "step"
     [output]
     dir = "bpm_run"
     survey_interval_m = 30.0      # physical scenarios write a survey
@@ -68,13 +87,17 @@ _PHYSICAL = ("segment_lengths", "stabilizer_positions", "rss_pad_distance", "fle
              "rss_limit_kn", "tilt_limit_deg", "gauge_length", "gauge_clearance")
 _RSS = ("force", "step_at", "breaks", "forces", "force_kn", "forces_kn", "breaks_m", "step_at_m")
 _RUN = ("length", "length_m", "steps_per_unit", "initial_inclination", "initial_inclination_deg", "azimuth_deg",
-        "snap", "float32")
+        "snap", "float32", "kinematics", "rss_frame", "contact_smoothing", "contact_smoothing_kn", "ncp_sweeps",
+        "ncp_polish", "initial_bit_inclination", "initial_bit_inclination_deg")
+_PROFILE = ("kind", "start", "start_m", "end", "end_m", "enlargement", "enlargement_m", "minor_enlargement",
+            "minor_enlargement_m", "spacing", "spacing_m", "length", "length_m", "angle_deg", "depths", "depths_m",
+            "major", "major_m", "minor", "minor_m", "interpolation")
 _OUTPUT = ("dir", "survey_interval_m")
 _SWEEP_OPTS = ("window", "chunk_size", "length")
 _STABILITY_CURVES = ("walk_deg", "flip_deg", "walk", "flip", "epsilon", "rss_position", "weight", "clearance",
                      "tilt_limit")
 _STABILITY = ("contact", "force", "force_kn", "eta_pi_range", "n") + _STABILITY_CURVES
-_TOP = ("title", "params", "physical", "rss", "run", "output", "sweep", "stability")
+_TOP = ("title", "params", "physical", "rss", "run", "output", "sweep", "stability", "profile")
 
 
 class ScenarioError(ValueError):
@@ -101,6 +124,21 @@ class Scenario:
     stability: dict = field(default_factory=dict)
     float32: bool = False
     notes: list = field(default_factory=list)
+    #: `simulate`'s keywords beyond the start direction, shared by ``run`` and
+    #: ``sweep`` (kinematics, rss_frame, contact_smoothing, clearance_profile,
+    #: ncp_sweeps, ncp_polish, initial_bit_inclination, initial_azimuth).
+    options: dict = field(default_factory=dict)
+
+    @property
+    def exact(self) -> bool:
+        """Whether the scenario runs the exact kinematics."""
+        return self.options.get("kinematics", "angles") == "exact"
+
+    @property
+    def path_azimuth_deg(self) -> float:
+        """The reference azimuth to pass to `well_path`, `survey` and `to_field`: the
+        exact kinematics' trajectories have true azimuths already (0 there)."""
+        return 0.0 if self.exact else self.azimuth_deg
 
 
 def _number(v, key, *, positive=False, nonneg=False):
@@ -339,8 +377,132 @@ def load_scenario(path) -> Scenario:
     except ValueError as e:
         raise ScenarioError(f"[run] steps_per_unit: {e} (or set snap = true)") from None
     stab = _stability(_table(doc, "stability", _STABILITY), params, rss, scales)
+    options = _run_options(run, params, scales, ell, azi, max(length, opts.get("length", length)),
+                           _table(doc, "profile", _PROFILE))
     return Scenario(title, params, rss, float(length), int(spu), float(inc), azi, scales, rss_limit, out_dir,
-                    interval, grid, opts, stab, f32, notes)
+                    interval, grid, opts, stab, f32, notes, options)
+
+
+def _choice(v, key, allowed):
+    if v not in allowed:
+        raise ScenarioError(f"{key}: expected one of {', '.join(allowed)}, got {v!r}")
+    return v
+
+
+def _positive_int(v, key):
+    if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+        raise ScenarioError(f"{key}: expected a positive integer, got {v!r}")
+    return v
+
+
+def _run_options(run, params, scales, ell, azimuth_deg, length, prof):
+    """`simulate`'s keywords from ``[run]`` and ``[profile]``, checked as `simulate`
+    checks them (`bpm_jax._options`), each error naming its key."""
+    from ._options import _check_walls
+
+    opts: dict[str, Any] = {}
+    kin = _choice(run.get("kinematics", "angles"), "[run] kinematics", ("angles", "exact"))
+    if kin == "exact":
+        opts.update(kinematics="exact", initial_azimuth=math.radians(azimuth_deg),
+                    rss_frame=_choice(run.get("rss_frame", "transported"), "[run] rss_frame",
+                                      ("transported", "high_side")))
+    elif "rss_frame" in run:
+        raise ScenarioError("[run] rss_frame: applies to kinematics = \"exact\" only")
+    if "contact_smoothing" in run and "contact_smoothing_kn" in run:
+        raise ScenarioError("[run]: give contact_smoothing or contact_smoothing_kn, not both")
+    if "contact_smoothing_kn" in run:
+        if scales is None:
+            raise ScenarioError("[run] contact_smoothing_kn: kN need a [physical] scenario (use contact_smoothing)")
+        opts["contact_smoothing"] = _number(run["contact_smoothing_kn"], "[run] contact_smoothing_kn",
+                                            positive=True) * 1e3 / float(scales.force)
+    elif "contact_smoothing" in run:
+        opts["contact_smoothing"] = _number(run["contact_smoothing"], "[run] contact_smoothing", positive=True)
+    for k in ("ncp_sweeps", "ncp_polish"):
+        if k in run:
+            opts[k] = _positive_int(run[k], f"[run] {k}")
+    if "initial_bit_inclination" in run and "initial_bit_inclination_deg" in run:
+        raise ScenarioError("[run]: give initial_bit_inclination or initial_bit_inclination_deg, not both")
+    if "initial_bit_inclination" in run:
+        opts["initial_bit_inclination"] = _number(run["initial_bit_inclination"], "[run] initial_bit_inclination")
+    elif "initial_bit_inclination_deg" in run:
+        opts["initial_bit_inclination"] = math.radians(
+            _number(run["initial_bit_inclination_deg"], "[run] initial_bit_inclination_deg"))
+    if prof:
+        opts["clearance_profile"] = _profile(prof, params, ell, length)
+    try:
+        _check_walls(params, opts.get("clearance_profile"), opts.get("contact_smoothing"))
+    except ValueError as e:
+        raise ScenarioError(f"[profile]: {e}" if prof else f"[run]: {e}") from None
+    return opts
+
+
+def _profile(t, params, ell, run_length):
+    """The ``[profile]`` table as a `ClearanceProfile` (lengths scaled by ℓ1 where given in metres)."""
+    from ._profile import ClearanceProfile
+
+    m = params.n_nonideal
+    if m == 0:
+        raise ScenarioError("[profile]: this BHA has no non-ideal stabilizer (nothing to profile)")
+
+    def length(key, required=False, positive=False, nonneg=False):
+        km = key + "_m"
+        if key in t and km in t:
+            raise ScenarioError(f"[profile]: give {key} or {km}, not both")
+        if km in t:
+            if ell is None:
+                raise ScenarioError(f"[profile] {km}: metres need a [physical] scenario (use {key})")
+            return _number(t[km], f"[profile] {km}", positive=positive, nonneg=nonneg) / ell
+        if key in t:
+            return _number(t[key], f"[profile] {key}", positive=positive, nonneg=nonneg)
+        if required:
+            raise ScenarioError(f"[profile] {key}: missing (or {km})")
+        return None
+
+    def lengths(key, required=False):
+        km = key + "_m"
+        if key in t and km in t:
+            raise ScenarioError(f"[profile]: give {key} or {km}, not both")
+        if km in t:
+            if ell is None:
+                raise ScenarioError(f"[profile] {km}: metres need a [physical] scenario (use {key})")
+            return _numbers(t[km], f"[profile] {km}") / ell
+        if key in t:
+            return _numbers(t[key], f"[profile] {key}")
+        if required:
+            raise ScenarioError(f"[profile] {key}: missing (or {km})")
+        return None
+
+    kind = _choice(t.get("kind", "washout"), "[profile] kind", ("washout", "samples"))
+    allowed = {"washout": ("kind", "start", "end", "enlargement", "minor_enlargement", "spacing", "length",
+                           "angle_deg", "interpolation"),
+               "samples": ("kind", "depths", "major", "minor", "angle_deg", "interpolation")}[kind]
+    for k in t:
+        base = k[:-2] if k.endswith("_m") else k
+        if base not in allowed:
+            raise ScenarioError(f"[profile] {k}: not a key of kind = \"{kind}\"; allowed: {', '.join(allowed)}")
+    interp = _choice(t.get("interpolation", "step" if kind == "washout" else "linear"), "[profile] interpolation",
+                     ("linear", "step"))
+    angle = np.radians(_numbers(t["angle_deg"], "[profile] angle_deg")) if "angle_deg" in t else None
+    try:
+        if kind == "washout":
+            if angle is None and params.has_ellipse:
+                angle = np.asarray(params.walls()[1])
+            a, b = params.walls()[0][:, 0], params.walls()[0][:, 1]
+            span = length("length", positive=True)
+            start, end = length("start", required=True), length("end", required=True)
+            return ClearanceProfile.washout(
+                np.asarray(a), start, end, length("enlargement", required=True, nonneg=True),
+                spacing=length("spacing", required=True, positive=True),
+                length=max(span if span is not None else run_length, end), minor=np.asarray(b),
+                minor_enlargement=length("minor_enlargement", nonneg=True), angle=angle, kind=interp)
+        depths = lengths("depths", required=True)
+        major = lengths("major", required=True)
+        minor = lengths("minor")
+        if angle is not None and angle.ndim == 1 and depths.ndim == 1 and angle.shape[0] == m and m != len(depths):
+            angle = np.broadcast_to(angle, (len(depths), m))
+        return ClearanceProfile.from_samples(depths, major, minor, angle, kind=interp)
+    except ValueError as e:
+        raise ScenarioError(f"[profile]: {e}") from None
 
 
 def _stability(t, params, rss, scales):

@@ -29,7 +29,7 @@ from ._bha import bha_statics, contact_compliance
 from ._bit import bit_rate, hole_direction, rotate
 from ._params import Params
 from ._step import _residual_walls, _solve_walls, gauge_radius, param_walls
-from .contact import isotropic_compliance, single_contact
+from .contact import Circle, check_smoothing, isotropic_compliance
 
 __all__ = ["SteadyState", "steady_state"]
 
@@ -58,25 +58,56 @@ class SteadyState(NamedTuple):
 
 
 def steady_state(params: Params, rss_force, inclination=0.0, *, iterations: int = 12,
-                 ncp_sweeps: int = 2, ncp_polish: int = 10) -> SteadyState:
+                 ncp_sweeps: int = 2, ncp_polish: int = 10, contact_smoothing=None, clearance_profile=None,
+                 kinematics: str = "angles") -> SteadyState:
     """Steady curvature and contact state for a constant `rss_force` (2,).
 
     `inclination` (radians) sets the gravity factor sin⟨Θ⟩_(1). Jittable and
     vmappable; differentiable (the contact solve carries its implicit tangent, the
     Newton solve the implicit-function tangent of its root). Compiled once per
     BHA structure: new values do not recompile.
+
+    The walls are `simulate`'s: circles, or ellipses where `params` has
+    `clearance_minor`, and `contact_smoothing` μ (as for `simulate`, the bit gauge
+    row included) gives the steady state of the smoothed law, the state a long
+    `simulate(..., contact_smoothing=μ)` run settles to. Two of `simulate`'s options
+    have no steady state and raise: a `clearance_profile` (the walls change with
+    depth, so the contact forces cannot be constant: evaluate the profile at the
+    depth of interest, ``params.replace(clearance=...)``), and
+    ``kinematics="exact"`` (a constant-curvature arc is steady in the lateral model
+    both kinematics share; the exact kinematics differs from it at third order in
+    the BHA's angles, which the steady state does not resolve; use the default).
     """
+    check_steady_options(clearance_profile, kinematics)
+    check_smoothing(contact_smoothing)
     dtype = jnp.result_type(params.eta_pi, float)
     f = jnp.asarray(rss_force, dtype=dtype)
-    return _steady_jit(params, f, jnp.asarray(inclination, dtype), int(iterations), int(ncp_sweeps), int(ncp_polish))
+    mu = None if contact_smoothing is None else jnp.asarray(contact_smoothing, dtype)
+    return _steady_jit(params, f, jnp.asarray(inclination, dtype), int(iterations), int(ncp_sweeps), int(ncp_polish),
+                       mu)
+
+
+def check_steady_options(clearance_profile=None, kinematics="angles", what="a steady state"):
+    """Refuse, with the reason, the `simulate` options that have no steady state."""
+    if clearance_profile is not None:
+        raise ValueError(f"{what} needs walls that do not change with depth: a clearance_profile changes them, so "
+                         "no contact force is constant; set params' clearances to the profile at the depth of "
+                         "interest (ClearanceProfile.at) instead")
+    if isinstance(kinematics, str) and kinematics == "angles":
+        return
+    from .kinematics import Angles, as_kinematics
+
+    if not isinstance(as_kinematics(kinematics), Angles):
+        raise ValueError(f"{what} is computed in the lateral model that both kinematics share (the exact one "
+                         "differs from it only at third order in the BHA's angles): use kinematics='angles'")
 
 
 @functools.partial(jax.jit, static_argnums=(3, 4, 5))
-def _steady_jit(params, f, inclination, iterations, ncp_sweeps, ncp_polish):
+def _steady_jit(params, f, inclination, iterations, ncp_sweeps, ncp_polish, mu=None):
     dtype = f.dtype
-    walls = param_walls(params, dtype)
+    walls = param_walls(params, dtype).smoothed(mu)
     load = jnp.stack([-params.weight * jnp.sin(inclination), jnp.zeros((), dtype)])
-    args = (params, f, load, walls)
+    args = (params, f, load, walls, mu)
 
     def solve(u, with_gauge, args=args):
         return _residual(u, with_gauge, *args, ncp_sweeps, ncp_polish)
@@ -116,7 +147,7 @@ def _steady_jit(params, f, inclination, iterations, ncp_sweeps, ncp_polish):
                        jnp.max(jnp.abs(r)), ncp, -Fg)
 
 
-def _residual(u, with_gauge, params, f, load, walls, ncp_sweeps, ncp_polish):
+def _residual(u, with_gauge, params, f, load, walls, mu, ncp_sweeps, ncp_polish):
     """Bit-law residual of the steady state ``u = (κ, ψ)`` (scaled by ηΠε and ηΠ)
     and the contact solution, statics and gauge force there."""
     dtype = u.dtype
@@ -135,7 +166,10 @@ def _residual(u, with_gauge, params, f, load, walls, ncp_sweeps, ncp_polish):
     if with_gauge:
         # the cutters carry F0 + F_g (F_g = −G) with the tilt R(ϖ)(F0 + F_g)/ηΠ on |ψ| ≤ ψ*
         c = rotate(jnp.eye(2, dtype=dtype), params.walk).T / params.eta_pi  # (2, 2) matrix R(ϖ)/ηΠ
-        Fg = single_contact(c @ resp.bit_force, c, gauge_radius(params.tilt_limit, dtype))
+        # the gauge row: a circle of radius ψ*, smoothed with the stabilizers as in `simulate`
+        mu_g = None if mu is None else (mu if mu.ndim == 0 else mu[-1])  # as `Smoothed.append`
+        gauge = Circle(gauge_radius(params.tilt_limit, dtype)[None]).smoothed(mu_g)
+        Fg = gauge.single(0, c @ resp.bit_force, c)
     else:
         Fg = jnp.zeros((2,), dtype)
     r_dir = -psi - (hole_direction(jnp.zeros(2, dtype), resp.bit_force + Fg, params.eta_pi, params.walk))

@@ -349,7 +349,8 @@ def survey(traj, scales, interval=COURSE_LENGTH, *, azimuth0_deg=0.0, stations=N
 
     **Arguments:**
 
-    - `traj`: a `Trajectory`.
+    - `traj`: a `Trajectory`, or an `ExactTrajectory` (true azimuths already:
+      `azimuth0_deg` must be 0).
     - `scales`: the `Scales` of the run (ℓ1 in metres).
     - `interval`: survey interval [m]; stations at 0, interval, 2·interval, … and
       the hole's final MD (if not already a station).
@@ -385,8 +386,9 @@ def survey(traj, scales, interval=COURSE_LENGTH, *, azimuth0_deg=0.0, stations=N
             if m[0] < -1e-9 or m[-1] > top * (1 + 1e-12):
                 raise ValueError(f"stations must lie within the simulated hole, MD 0 to {top:g} m")
     md = _float(stations)
-    md = md.astype(jnp.promote_types(md.dtype, traj.hole_direction.dtype))
-    return _survey(md, _float(traj.xi), traj.hole_direction, _float(ell), _float(azimuth0_deg))
+    direction, az0 = traj._plane2_direction(azimuth0_deg)
+    md = md.astype(jnp.promote_types(md.dtype, direction.dtype))
+    return _survey(md, _float(traj.xi), direction, _float(ell), _float(az0))
 
 
 @jax.jit

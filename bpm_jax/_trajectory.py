@@ -43,6 +43,11 @@ class TrajectoryBase:
         """``(T, 3)`` unit bit axes in (north, east, down) (`bpm_jax.to_field`)."""
         raise NotImplementedError  # pragma: no cover - interface
 
+    def _plane2_direction(self, azimuth0_deg):
+        """The hole direction (Θ2, Θ3) and the azimuth (degrees) of its plane 2 for
+        `bpm_jax.survey`, given the caller's reference azimuth."""
+        raise NotImplementedError  # pragma: no cover - interface
+
 
 def shared_outputs(outs) -> dict:
     """The fields every trajectory takes unchanged from the step outputs."""
@@ -111,6 +116,9 @@ class Trajectory(TrajectoryBase):
 
     def _bit_tangent(self, azimuth0):
         return direction_to_tangent(self.bit_direction, azimuth0)
+
+    def _plane2_direction(self, azimuth0_deg):
+        return self.hole_direction, azimuth0_deg
 
 
 def _trajectory(outs: StepOutput, forces, h, N, dtype) -> Trajectory:

@@ -63,6 +63,57 @@ def test_sweep_command_writes_metrics_and_map(tmp_path, capsys):
     assert (tmp_path / "o" / "stability_map.png").exists()
 
 
+def test_run_and_sweep_take_simulates_options_from_the_scenario(tmp_path, capsys):
+    # the exact kinematics, a washout zone given in metres and soft walls in kN: the CLI
+    # passes [run] and [profile] to simulate and sweep through the one option path
+    p = _edit(tmp_path, "table31_physical.toml", "length_m = 300.0", "length_m = 60.0")
+    p.write_text(p.read_text().replace("azimuth_deg = 45.0", "azimuth_deg = 45.0\nkinematics = \"exact\"\n"
+                                       "contact_smoothing_kn = 0.5\nncp_polish = 12\n")
+                 + "\n[profile]\nkind = \"washout\"\nstart_m = 20.0\nend_m = 35.0\nenlargement_m = 0.01\n"
+                   "spacing_m = 1.83\n\n[sweep]\neta_pi = [0.3, 0.6]\nwindow = 2.0\n")
+    sc = load_scenario(p)
+    assert sc.exact and sc.options["initial_azimuth"] == pytest.approx(np.radians(45.0))
+    assert sc.options["contact_smoothing"] == pytest.approx(500.0 / float(sc.scales.force))
+    prof = sc.options["clearance_profile"]
+    ell = float(sc.scales.length)
+    np.testing.assert_allclose(np.asarray(prof.at(30.0 / ell)[0]), [[(0.005 + 0.01) / ell] * 2], rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(prof.at(10.0 / ell)[0]), [[0.005 / ell] * 2], rtol=1e-12)
+    assert main(["run", str(p), "--out", str(tmp_path / "o")]) == 0
+    rows = _rows(tmp_path / "o" / "trajectory.csv")
+    tr = bpm.simulate(sc.params, sc.rss, sc.length, sc.steps_per_unit, initial_inclination=sc.initial_inclination,
+                      **sc.options)
+    assert isinstance(tr, bpm.ExactTrajectory)
+    assert float(rows[-1]["north"]) == pytest.approx(float(tr.north[-1]), rel=1e-9)
+    assert float(rows[-1]["azimuth_deg"]) == pytest.approx(float(np.degrees(tr.hole_azimuth[-1])), rel=1e-9)
+    sv = bpm.read_survey_csv(tmp_path / "o" / "survey.csv")
+    assert np.asarray(sv.azimuth)[-1] == pytest.approx(float(np.degrees(tr.hole_azimuth[-1])), abs=1e-6)
+    assert np.max(np.asarray(tr.contact_force)) > 0
+    assert main(["sweep", str(p), "--out", str(tmp_path / "s"), "--quiet"]) == 0
+    rows = _rows(tmp_path / "s" / "sweep.csv")
+    r = bpm.sweep(sc.params, sc.rss, sc.length, sc.steps_per_unit, grid=sc.sweep_grid,
+                  window=2.0, initial_inclination=sc.initial_inclination, **sc.options)
+    assert float(rows[1]["curvature_2"]) == pytest.approx(float(r.curvature[1, 0]), rel=1e-5)
+    # the linear analysis has fixed walls: the profile is refused with the reason
+    with pytest.raises(SystemExit, match="clearance_profile"):
+        main(["stability", str(p), "--out", str(tmp_path / "t")])
+
+
+@pytest.mark.parametrize("old,new,match", [
+    ("steps_per_unit = 50", "steps_per_unit = 50\nkinematics = \"euler\"", r"\[run\] kinematics: expected one of"),
+    ("steps_per_unit = 50", "steps_per_unit = 50\nrss_frame = \"high_side\"", r"\[run\] rss_frame: applies to"),
+    ("steps_per_unit = 50", "steps_per_unit = 50\ncontact_smoothing = -1.0", r"\[run\] contact_smoothing: must be > 0"),
+    ("steps_per_unit = 50", "steps_per_unit = 50\nncp_polish = 0", r"\[run\] ncp_polish: expected a positive"),
+    ("[output]", "[profile]\nstart = 1.0\nend = 2.0\nspacing = 0.5\n\n[output]", r"\[profile\] enlargement: missing"),
+    ("[output]", "[profile]\nkind = \"samples\"\nstart = 1.0\n\n[output]", r"\[profile\] start: not a key"),
+    ("[output]", "[profile]\nkind = \"samples\"\ndepths = [0.0, 1.0]\nmajor = [[0.01, 0.01], [0.02, 0.02]]\n\n"
+     "[output]", r"\[profile\].*column"),
+])
+def test_bad_run_options_and_profiles_name_the_key(tmp_path, old, new, match):
+    p = _edit(tmp_path, "benchmark_step.toml", old, new)
+    with pytest.raises(ScenarioError, match=match):
+        load_scenario(p)
+
+
 @pytest.mark.parametrize("old,new,match", [
     ("eta_pi = 0.2\n", "eta_pi = 0.2\netapi = 1\n", r"\[params\] etapi: unknown key"),
     ("eta_pi = 0.2\n", "eta_pi = \"fast\"\n", r"\[params\] eta_pi: expected a finite number"),

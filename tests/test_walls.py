@@ -148,3 +148,29 @@ def test_wall_options_validation():
         bpm.simulate(p, jnp.zeros(2), 2.0, 50, clearance_profile=0.01)
     with pytest.raises(ValueError, match="kinematics"):
         bpm.simulate(p, jnp.zeros(2), 2.0, 50, kinematics="euler")
+
+
+def test_steady_state_takes_simulates_walls_and_refuses_what_has_no_steady_state():
+    # smoothed elliptical walls with a saturated bit gauge: the steady state is where a long
+    # simulate() with the same walls settles (the smoothing covers the gauge row in both)
+    p = bpm.Params(segments=(1.0, 1.0, 1.0), eta_pi=0.5, walk=0.1, flip=0.05, clearance=(2e-3, 3e-3),
+                   clearance_minor=(1e-3, 2e-3), clearance_angle=(0.3, -0.4), tilt_limit=0.004)
+    f = jnp.array([0.03, 0.01])
+    mu = 2e-3
+    ss = bpm.steady_state(p, f, contact_smoothing=mu)
+    tr = bpm.simulate(p, f, 80.0, 50, contact_smoothing=mu)
+    kap = (np.asarray(tr.hole_direction[-1]) - np.asarray(tr.hole_direction[-501])) / 10.0
+    np.testing.assert_allclose(np.asarray(ss.curvature), kap, rtol=1e-7)
+    np.testing.assert_allclose(np.asarray(ss.contact_force), np.asarray(tr.contact_force[-1]), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(ss.gauge_force), np.asarray(tr.gauge_force[-1]), rtol=1e-6)
+    assert np.linalg.norm(np.asarray(ss.gauge_force)) > 0 and np.all(np.linalg.norm(ss.contact_force, axis=-1) > 0)
+    assert float(ss.residual) < 1e-12 and float(ss.ncp_residual) < 1e-12
+    # the smoothed law is soft: the exact-contact steady state differs by O(μ)
+    hard = bpm.steady_state(p, f)
+    assert 1e-6 < np.abs(np.asarray(hard.curvature - ss.curvature)).max() < 1e-2
+    with pytest.raises(ValueError, match="clearance_profile"):
+        bpm.steady_state(p, f, clearance_profile=bpm.ClearanceProfile.constant(np.array([2e-3, 3e-3])))
+    with pytest.raises(ValueError, match="kinematics"):
+        bpm.steady_state(p, f, kinematics="exact")
+    with pytest.raises(ValueError, match="contact_smoothing"):
+        bpm.steady_state(p, f, contact_smoothing=-1.0)
