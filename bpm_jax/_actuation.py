@@ -3,13 +3,17 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ._params import _as_leaf, _values, register_validated_pytree
+
+if TYPE_CHECKING:  # annotations only (`bpm_jax._typing`)
+    from ._typing import ArrayLike, DTypeLike, RssLike
+
 
 __all__ = ["RssSchedule", "rss_step", "rss_piecewise", "rss_constant", "per_step_forces"]
 
@@ -58,24 +62,24 @@ class RssSchedule:
 register_validated_pytree(RssSchedule, ("breaks", "forces"))
 
 
-def rss_step(at: float = 1.0, force=(2e-2, 0.0)) -> RssSchedule:
+def rss_step(at: float = 1.0, force: ArrayLike = (2e-2, 0.0)) -> RssSchedule:
     """Zero force before ``ξ = at``, ``force`` (plane 2, plane 3) from then on."""
     f = jnp.asarray(force, dtype=jnp.result_type(float))
     return RssSchedule(breaks=jnp.asarray([at], dtype=f.dtype), forces=jnp.stack([jnp.zeros_like(f), f]))
 
 
-def rss_piecewise(breaks, forces) -> RssSchedule:
+def rss_piecewise(breaks: ArrayLike, forces: ArrayLike) -> RssSchedule:
     """``forces[0]`` until ``breaks[0]``, ``forces[k]`` on ``[breaks[k-1], breaks[k])``, …"""
     return RssSchedule(breaks=breaks, forces=forces)
 
 
-def rss_constant(force) -> RssSchedule:
+def rss_constant(force: ArrayLike) -> RssSchedule:
     """The same force over the whole hole."""
     f = jnp.asarray(force, dtype=jnp.result_type(float))
     return RssSchedule(breaks=jnp.zeros((0,), dtype=f.dtype), forces=f[None, :])
 
 
-def per_step_forces(rss, n_steps: int, h: float, dtype) -> jax.Array:
+def per_step_forces(rss: RssLike, n_steps: int, h: float, dtype: DTypeLike | None) -> jax.Array:
     """Force per grid step ``[ξ_j, ξ_j + h)``, shape ``(n_steps, 2)``.
 
     A schedule is averaged exactly over each step (so a break between grid points

@@ -27,10 +27,16 @@ so it does not care how hole directions are represented.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
+
+if TYPE_CHECKING:  # annotations only (`bpm_jax._typing`)
+    from ._typing import ArrayLike
+
 
 __all__ = [
     "BhaResponse",
@@ -47,7 +53,7 @@ def prop_reaction(a, lam):
     return a**2 * (3.0 * lam - a) / (2.0 * lam**3)
 
 
-def green(s, a, lam):
+def green(s: ArrayLike, a: ArrayLike, lam: ArrayLike) -> jax.Array:
     """Scaled deflection at ``s`` due to a unit lateral force at ``a`` (propped cantilever).
 
     Symmetric in ``(s, a)`` (Maxwell–Betti). Works elementwise on arrays.
@@ -63,7 +69,7 @@ def uniform_load_deflection(s, lam):
     return s**2 * (3.0 * lam**2 - 5.0 * lam * s + 2.0 * s**2) / 16.0
 
 
-def contact_compliance(segments) -> np.ndarray:
+def contact_compliance(segments: Sequence[float]) -> np.ndarray:
     """Compliance ``C`` (shape ``(n-1, n-1)``) of the non-ideal stabilizers: ``δ = q + C F``.
 
     Static (NumPy) for a tuple of segment lengths: it depends only on them.
@@ -94,7 +100,8 @@ class BhaResponse(NamedTuple):
     deflection: jnp.ndarray  # (n-1, 2)  δ_i, stabilizer offsets from the hole centre
 
 
-def bha_statics(segments, g, rss_force, rss_position, distributed_load, contact_force):
+def bha_statics(segments: Sequence[float], g: ArrayLike, rss_force: ArrayLike, rss_position: ArrayLike,
+                distributed_load: ArrayLike, contact_force: ArrayLike) -> BhaResponse:
     """Affine BHA statics.
 
     **Arguments:**

@@ -13,12 +13,19 @@ right (+plane 3).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+import jax
 import jax.numpy as jnp
+
+if TYPE_CHECKING:  # annotations only (`bpm_jax._typing`)
+    from ._typing import ArrayLike
+
 
 __all__ = ["rotate", "hole_direction", "bit_rate"]
 
 
-def rotate(v, angle):
+def rotate(v: ArrayLike, angle: ArrayLike) -> jax.Array:
     """Rotate 2-vectors ``v[..., (2, 3)]`` by ``angle`` (radians, counter-clockwise)."""
     c = jnp.cos(angle)
     s = jnp.sin(angle)
@@ -27,11 +34,11 @@ def rotate(v, angle):
     return jnp.stack([c * v2 - s * v3, s * v2 + c * v3], axis=-1)
 
 
-def hole_direction(bit_direction, bit_force, eta_pi, walk):
+def hole_direction(bit_direction: ArrayLike, bit_force: ArrayLike, eta_pi: ArrayLike, walk: ArrayLike) -> jax.Array:
     """Hole direction at the bit ``Θ0 = θ0 − R(ϖ) F0 / ηΠ``."""
     return bit_direction - rotate(bit_force, walk) / eta_pi
 
 
-def bit_rate(bit_moment, eta_pi, epsilon, flip):
+def bit_rate(bit_moment: ArrayLike, eta_pi: ArrayLike, epsilon: ArrayLike, flip: ArrayLike) -> jax.Array:
     """Bit orientation rate ``dθ0/dξ = −R(ς) m0 / (ηΠ ε)``."""
     return -rotate(bit_moment, flip) / (eta_pi * epsilon)

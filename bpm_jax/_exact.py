@@ -78,7 +78,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -93,6 +93,10 @@ from ._step import Grid, _as_direction, _kahan_add, _lateral_stages, _Model, _mo
 from ._survey import WellPath, direction_to_tangent, tangent_to_angles, tangent_to_direction
 from ._trajectory import TrajectoryBase, shared_outputs
 from .contact import CONTACT_NAME, check_smoothing
+
+if TYPE_CHECKING:  # annotations only (`bpm_jax._typing`)
+    from ._typing import ArrayLike, DTypeLike, RssFrame
+
 
 __all__ = [
     "ExactState",
@@ -151,7 +155,7 @@ def _transport(frame, axis):
     return jnp.stack([axis, e2, jnp.cross(axis, e2)])
 
 
-def initial_frame(tangent, azimuth0):
+def initial_frame(tangent: ArrayLike, azimuth0: ArrayLike) -> jax.Array:
     """Lateral frame (axis, e2, e3) at the unit `tangent`, from the vertical frame.
 
     At vertical plane 2 points to azimuth `azimuth0` (radians, clockwise from
@@ -167,7 +171,7 @@ def initial_frame(tangent, azimuth0):
     return _transport(vert.astype(t.dtype), t)
 
 
-def high_side_toolface(frame):
+def high_side_toolface(frame: ArrayLike) -> jax.Array:
     """High-side toolface ``τ`` (radians) of a frame's plane-2 axis.
 
     ``e2 = cos τ · high side + sin τ · right side`` of the frame's axis, so a lateral
@@ -248,9 +252,9 @@ def _make_grid(params: Params, steps_per_unit, ncp_sweeps, ncp_polish) -> Grid:
     return make_grid(params.segments, steps_per_unit, ncp_sweeps, ncp_polish, params.has_tilt_limit)
 
 
-def init_exact_state(params: Params, steps_per_unit: int, initial_inclination=0.0, initial_azimuth=0.0,
-                     initial_bit_inclination=None, *, ncp_sweeps: int = 2, ncp_polish: int = 10,
-                     dtype=None) -> ExactState:
+def init_exact_state(params: Params, steps_per_unit: int, initial_inclination: ArrayLike = 0.0, initial_azimuth: ArrayLike = 0.0,
+                     initial_bit_inclination: ArrayLike | None = None, *, ncp_sweeps: int = 2, ncp_polish: int = 10,
+                     dtype: DTypeLike | None = None) -> ExactState:
     """State of a straight hole drilled up to ``ξ = 0`` (position 0 there).
 
     `initial_inclination`: scalar inclination (radians) toward `initial_azimuth`
@@ -378,8 +382,8 @@ def _exact_step_core(grid: Grid, high_side: bool, params: Params, model: _Model,
     return bit_new, sums[:-1], frame, axis, sums[-1], F, comp, partial, step_out
 
 
-def exact_step(state: ExactState, rss_force, params: Params, *, contact_smoothing=None,
-               rss_frame: str = "transported"):
+def exact_step(state: ExactState, rss_force: ArrayLike, params: Params, *, contact_smoothing: ArrayLike | None = None,
+               rss_frame: RssFrame = "transported") -> tuple[ExactState, ExactStepOutput]:
     """Advance one grid step with the RSS force `rss_force` (2,) held over it.
 
     `rss_force` is in the lateral frame of the step (`rss_frame` ``"transported"``)

@@ -34,7 +34,8 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from typing import Any, Literal
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any, Literal
 
 import jax
 import jax.numpy as jnp
@@ -48,6 +49,11 @@ from ._rollout import simulate
 from ._survey import well_path
 from .contact import check_smoothing
 from .kinematics import Kinematics, as_kinematics
+
+if TYPE_CHECKING:  # annotations only (`bpm_jax._typing`)
+    from ._profile import ClearanceProfile
+    from ._typing import ArrayLike, RssLike
+
 
 __all__ = ["DirectionRecord", "SteeringTarget", "PlanResult", "FitResult", "plan_rss", "fit_params"]
 
@@ -394,23 +400,23 @@ def plan_rss(
     steps_per_unit: int = DEFAULT_STEPS_PER_UNIT,
     *,
     intervals: int | None = None,
-    breaks=None,
-    max_force=1e-2,
+    breaks: ArrayLike | None = None,
+    max_force: ArrayLike = 1e-2,
     limit: str = "box",
     smoothness: float = 0.0,
-    initial_forces=None,
-    initial_inclination=0.0,
-    optimizer="lbfgs",
+    initial_forces: ArrayLike | None = None,
+    initial_inclination: ArrayLike = 0.0,
+    optimizer: str | optax.GradientTransformation = "lbfgs",
     max_steps: int = 200,
     tol: float = 1e-10,
-    checkpoint=None,
-    contact_smoothing=None,
+    checkpoint: int | bool | None = None,
+    contact_smoothing: ArrayLike | None = None,
     ncp_sweeps: int = 2,
     ncp_polish: int = 10,
-    initial_bit_inclination=None,
-    clearance_profile=None,
+    initial_bit_inclination: ArrayLike | None = None,
+    clearance_profile: ClearanceProfile | None = None,
     kinematics: Literal["angles", "exact"] | Kinematics = "angles",
-    initial_azimuth=None,
+    initial_azimuth: ArrayLike | None = None,
     rss_frame: Literal["transported", "high_side"] = "transported",
 ) -> PlanResult:
     """Plan a piecewise-constant RSS force schedule that steers the hole to `target`.
@@ -622,23 +628,23 @@ def _fitter(segments, length, spu, which, shapes, sim_key):
 def fit_params(
     params: Params,
     observed: DirectionRecord,
-    rss,
-    which=("eta_pi",),
+    rss: RssLike,
+    which: str | Sequence[str] = ("eta_pi",),
     *,
     length: float | None = None,
     steps_per_unit: int = DEFAULT_STEPS_PER_UNIT,
-    initial_inclination=0.0,
-    optimizer="lbfgs",
+    initial_inclination: ArrayLike = 0.0,
+    optimizer: str | optax.GradientTransformation = "lbfgs",
     max_steps: int = 200,
     tol: float = 1e-12,
-    checkpoint=None,
-    contact_smoothing=None,
+    checkpoint: int | bool | None = None,
+    contact_smoothing: ArrayLike | None = None,
     ncp_sweeps: int = 2,
     ncp_polish: int = 10,
-    initial_bit_inclination=None,
-    clearance_profile=None,
+    initial_bit_inclination: ArrayLike | None = None,
+    clearance_profile: ClearanceProfile | None = None,
     kinematics: Literal["angles", "exact"] | Kinematics = "angles",
-    initial_azimuth=0.0,
+    initial_azimuth: ArrayLike = 0.0,
     rss_frame: Literal["transported", "high_side"] = "transported",
 ) -> FitResult:
     """Fit chosen `Params` leaves to an observed direction record under a known schedule.

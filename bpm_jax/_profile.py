@@ -36,14 +36,19 @@ Concrete values are validated at construction (finite, ``a ≥ b ≥ 0``, ``spac
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ._params import _float as _float_any
 from ._params import _values as _concrete
 from ._params import register_validated_pytree
+
+if TYPE_CHECKING:  # annotations only (`bpm_jax._typing`)
+    from ._typing import ArrayLike
+
 
 __all__ = ["ClearanceProfile", "stabilizer_clearances"]
 
@@ -261,7 +266,7 @@ class ClearanceProfile:
 register_validated_pytree(ClearanceProfile, ("major", "minor", "angle", "origin", "spacing"), ("kind",))
 
 
-def stabilizer_clearances(profile: ClearanceProfile, xi, positions):
+def stabilizer_clearances(profile: ClearanceProfile, xi: ArrayLike, positions: ArrayLike) -> tuple[jax.Array, jax.Array]:
     """What each non-ideal stabilizer sees with the bit at depth `xi`.
 
     **Arguments:** `profile` a `ClearanceProfile` with 1 or ``m`` columns; `xi` the bit

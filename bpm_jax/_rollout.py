@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import functools
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import jax
 import jax.numpy as jnp
@@ -18,25 +18,30 @@ from ._trajectory import Trajectory
 from .contact import check_smoothing
 from .kinematics import Angles, Exact, Kinematics, as_kinematics
 
+if TYPE_CHECKING:  # annotations only (`bpm_jax._typing`)
+    from ._profile import ClearanceProfile
+    from ._typing import ArrayLike, RssFrame, RssLike
+
+
 __all__ = ["Trajectory", "simulate", "simulate_exact", "DEFAULT_STEPS_PER_UNIT"]
 
 
 
 def simulate(
     params: Params,
-    rss,
+    rss: RssLike,
     length: float,
     steps_per_unit: int = DEFAULT_STEPS_PER_UNIT,
     *,
-    initial_inclination=0.0,
-    initial_bit_inclination=None,
+    initial_inclination: ArrayLike = 0.0,
+    initial_bit_inclination: ArrayLike | None = None,
     ncp_sweeps: int = 2,
     ncp_polish: int = 10,
     checkpoint: int | bool | None = None,
-    contact_smoothing=None,
-    clearance_profile=None,
+    contact_smoothing: ArrayLike | None = None,
+    clearance_profile: ClearanceProfile | None = None,
     kinematics: Literal["angles", "exact"] | Kinematics = "angles",
-    initial_azimuth=0.0,
+    initial_azimuth: ArrayLike = 0.0,
     rss_frame: Literal["transported", "high_side"] = "transported",
     observer: Observer | None = None,
 ) -> Any:  # Trajectory, or ExactTrajectory for kinematics="exact"; what `observer` returns
@@ -136,19 +141,19 @@ def _check_observer(observer, N: int) -> Observer:
 
 def simulate_exact(
     params: Params,
-    rss,
+    rss: RssLike,
     length: float,
     steps_per_unit: int = DEFAULT_STEPS_PER_UNIT,
     *,
-    initial_inclination=0.0,
-    initial_azimuth=0.0,
-    initial_bit_inclination=None,
+    initial_inclination: ArrayLike = 0.0,
+    initial_azimuth: ArrayLike = 0.0,
+    initial_bit_inclination: ArrayLike | None = None,
     ncp_sweeps: int = 2,
     ncp_polish: int = 10,
     checkpoint: int | bool | None = None,
-    contact_smoothing=None,
-    rss_frame: str = "transported",
-    clearance_profile=None,
+    contact_smoothing: ArrayLike | None = None,
+    rss_frame: RssFrame = "transported",
+    clearance_profile: ClearanceProfile | None = None,
 ) -> ExactTrajectory:
     """Simulate the hole from ξ = 0 to `length` with exact (3-vector) directions.
 

@@ -44,7 +44,7 @@ d ηΠ*/d(parameters).
 from __future__ import annotations
 
 import functools
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -53,6 +53,10 @@ import numpy as np
 from ._bha import bha_statics, contact_compliance
 from ._bit import bit_rate, hole_direction
 from ._params import LEAF_NAMES, PER_STABILIZER, Params, _values
+
+if TYPE_CHECKING:  # annotations only (`bpm_jax._typing`)
+    from ._typing import ArrayLike, Contact, RssLike
+
 
 __all__ = ["contact_tangent", "characteristic_matrix", "generator_matrix", "linear_boundaries", "stability_boundary",
            "StabilityBoundary", "linear_stability", "critical_eta_pi", "StabilityResult", "HopfPoint",
@@ -103,7 +107,7 @@ def _steady_linearisation(params: Params, rss_force, inclination=0.0):
     return T, active
 
 
-def contact_tangent(params: Params, rss_force, inclination=0.0):
+def contact_tangent(params: Params, rss_force: ArrayLike, inclination: ArrayLike = 0.0) -> jax.Array:
     """Tangent ``∂F/∂q`` of the contact forces at the steady state that the constant
     `rss_force` leads to, from the contact solve's implicit JVP: on the wall it holds
     the stabilizer radially and lets it slide with the wall curvature's tangential
@@ -141,8 +145,9 @@ def _tangent_for(params, contact, rss, inclination, tangent=None):
     return contact_tangent(params, rss, inclination)
 
 
-def characteristic_matrix(params: Params, s, contact: str = "ideal", inclination=0.0, rss_force=None,
-                          tangent=None, *, segments=None):
+def characteristic_matrix(params: Params, s: ArrayLike, contact: Contact = "ideal", inclination: ArrayLike = 0.0,
+                          rss_force: ArrayLike | None = None,
+                          tangent: ArrayLike | None = None, *, segments: ArrayLike | None = None) -> jax.Array:
     """``Δ(s)`` (4 × 4 complex) acting on ``(v2, v3, w2, w3)``; ``det Δ(s) = 0`` at roots.
 
     For ``contact="steady"`` give the constant `rss_force` (or a precomputed
@@ -313,8 +318,9 @@ def _chebyshev(M: int, tau, lags):
     return nodes, jnp.asarray(D, dt) * (2 / tau), L
 
 
-def generator_matrix(params: Params, contact: str = "ideal", *, inclination=0.0, tangent=None, order: int = 64,
-                     rss_force=None, segments=None):
+def generator_matrix(params: Params, contact: Contact = "ideal", *, inclination: ArrayLike = 0.0, tangent: ArrayLike | None = None,
+                     order: int = 64,
+                     rss_force: ArrayLike | None = None, segments: ArrayLike | None = None) -> jax.Array:
     """Chebyshev pseudospectral discretisation of the infinitesimal generator.
 
     The state ``x = (θ0, Y)`` on the history interval [−λ, 0] is represented by its
@@ -373,8 +379,9 @@ def _default_starts(re=(-6.0, 2.0), im_max=40.0):
     return (r[:, None] + 1j * i[None, :]).ravel()
 
 
-def linear_stability(params: Params, contact: str = "ideal", rss=None, *, n_roots: int = 6, inclination=0.0,
-                     method: str = "spectral", order: int = 64, region=(-8.0, 60.0), starts=None,
+def linear_stability(params: Params, contact: Contact = "ideal", rss: RssLike | None = None, *, n_roots: int = 6,
+                     inclination: ArrayLike = 0.0, method: Literal["spectral", "grid"] = "spectral", order: int = 64,
+                     region: tuple[float, float] = (-8.0, 60.0), starts: ArrayLike | None = None,
                      iterations: int = 60) -> StabilityResult:
     """Rightmost characteristic roots for a fixed contact set (host-side helper).
 
@@ -717,8 +724,9 @@ def _check_int(name, v, least):
     return int(v)
 
 
-def critical_eta_pi(params: Params, contact: str = "ideal", rss=None, *, guess=None, inclination=0.0,
-                    iterations: int = 30, segments=None, eta_pi_range=(0.02, 2.0), n: int = 40,
+def critical_eta_pi(params: Params, contact: Contact = "ideal", rss: RssLike | None = None, *, guess: float | None = None,
+                    inclination: ArrayLike = 0.0,
+                    iterations: int = 30, segments: ArrayLike | None = None, eta_pi_range: tuple[float, float] = (0.02, 2.0), n: int = 40,
                     order: int = 32) -> HopfPoint:
     """The onset ηΠ*: the largest ηΠ at which stability is lost as ηΠ decreases.
 
@@ -791,8 +799,9 @@ class StabilityBoundary(NamedTuple):
     status: str = "onset"
 
 
-def stability_boundary(params: Params, contact: str = "ideal", rss=None, *, eta_pi_range=(0.02, 2.0), n: int = 40,
-                       inclination=0.0, order: int = 32) -> StabilityBoundary:
+def stability_boundary(params: Params, contact: Contact = "ideal", rss: RssLike | None = None, *,
+                       eta_pi_range: tuple[float, float] = (0.02, 2.0), n: int = 40, inclination: ArrayLike = 0.0,
+                       order: int = 32) -> StabilityBoundary:
     """Scan the spectral abscissa over ηΠ and locate every Hopf crossing (host side).
 
     The abscissa (max Re s over the non-zero eigenvalues of `generator_matrix`) is
@@ -846,8 +855,9 @@ def stability_boundary(params: Params, contact: str = "ideal", rss=None, *, eta_
                              etas, a, np.array(refined, dtype=bool), hop.status_name())
 
 
-def linear_boundaries(params: Params, rss_force, clearances, *, eta_pi_range=(0.02, 2.0), n: int = 40,
-                      inclination=0.0, order: int = 32) -> dict:
+def linear_boundaries(params: Params, rss_force: ArrayLike, clearances: ArrayLike, *, eta_pi_range: tuple[float, float] = (0.02, 2.0),
+                      n: int = 40,
+                      inclination: ArrayLike = 0.0, order: int = 32) -> dict:
     """The three linear stability boundaries for an (ηΠ, R̃*) map (host side).
 
     Returns ``{"ideal": ηΠ*, "free": ηΠ*, "steady": (clearances, ηΠ*(R̃*))}``: the
@@ -894,8 +904,9 @@ ONSET_PARAMETERS = ("walk", "flip", "epsilon", "rss_position", "weight", "cleara
                     "clearance_minor", "clearance_angle")
 
 
-def onset_curve(params: Params, parameter: str, values, *, contact: str = "ideal", rss=None, inclination=0.0,
-                eta_pi_range=(0.02, 2.0), n: int = 40, order: int = 32) -> OnsetCurve:
+def onset_curve(params: Params, parameter: str, values: ArrayLike, *, contact: Contact = "ideal", rss: RssLike | None = None,
+                inclination: ArrayLike = 0.0,
+                eta_pi_range: tuple[float, float] = (0.02, 2.0), n: int = 40, order: int = 32) -> OnsetCurve:
     """ηΠ* against one parameter: `critical_eta_pi` vmapped over `values` in one
     jitted call (host side; values are validated like `Params`).
 

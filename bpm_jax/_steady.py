@@ -19,7 +19,7 @@ drifts slowly as the hole inclines).
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -30,6 +30,11 @@ from ._bit import bit_rate, hole_direction, rotate
 from ._params import Params
 from ._step import _residual_walls, _solve_walls, gauge_radius, param_walls
 from .contact import Circle, check_smoothing, isotropic_compliance
+
+if TYPE_CHECKING:  # annotations only (`bpm_jax._typing`)
+    from ._profile import ClearanceProfile
+    from ._typing import ArrayLike
+
 
 __all__ = ["SteadyState", "steady_state"]
 
@@ -57,8 +62,9 @@ class SteadyState(NamedTuple):
     gauge_force: jax.Array
 
 
-def steady_state(params: Params, rss_force, inclination=0.0, *, iterations: int = 12,
-                 ncp_sweeps: int = 2, ncp_polish: int = 10, contact_smoothing=None, clearance_profile=None,
+def steady_state(params: Params, rss_force: ArrayLike, inclination: ArrayLike = 0.0, *, iterations: int = 12,
+                 ncp_sweeps: int = 2, ncp_polish: int = 10, contact_smoothing: ArrayLike | None = None,
+                 clearance_profile: ClearanceProfile | None = None,
                  kinematics: str = "angles") -> SteadyState:
     """Steady curvature and contact state for a constant `rss_force` (2,).
 

@@ -47,7 +47,7 @@ over; with ``tilt_limit=None`` the row is absent and the step is model D's.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -62,6 +62,10 @@ from ._profile import stabilizer_clearances
 from .contact import CONTACT_NAME, Circle, Ellipse, Wall, check_smoothing, isotropic_compliance
 from .contact import residual as contact_residual
 from .contact import solve as contact_solve
+
+if TYPE_CHECKING:  # annotations only (`bpm_jax._typing`)
+    from ._typing import ArrayLike, DTypeLike
+
 
 __all__ = ["State", "StepOutput", "Grid", "init_state", "step", "make_grid"]
 
@@ -182,8 +186,8 @@ def _as_direction(v, dtype):
     return v
 
 
-def init_state(params: Params, steps_per_unit: int, initial_inclination=0.0, initial_bit_inclination=None,
-               *, ncp_sweeps: int = 2, ncp_polish: int = 10, dtype=None, gauge: bool | None = None) -> State:
+def init_state(params: Params, steps_per_unit: int, initial_inclination: ArrayLike = 0.0, initial_bit_inclination: ArrayLike | None = None,
+               *, ncp_sweeps: int = 2, ncp_polish: int = 10, dtype: DTypeLike | None = None, gauge: bool | None = None) -> State:
     """State of a straight hole of direction `initial_inclination` drilled up to ``ξ = 0``.
 
     `initial_inclination` is the hole direction for ξ ≤ 0 (scalar plane-2
@@ -501,7 +505,7 @@ def _step_core(grid: Grid, params: Params, model: _Model, bit_direction, chords0
     return sums[0], sums[1:], F, comp, partial, out
 
 
-def step(state: State, rss_force, params: Params, *, contact_smoothing=None):
+def step(state: State, rss_force: ArrayLike, params: Params, *, contact_smoothing: ArrayLike | None = None) -> tuple[State, StepOutput]:
     """Advance one grid step ``h`` with the RSS force `rss_force` (2,) held over it.
 
     Pure and jittable. Returns ``(new_state, output)`` with `StepOutput` describing
@@ -512,8 +516,8 @@ def step(state: State, rss_force, params: Params, *, contact_smoothing=None):
     return _step(params, model, state, rss_force)
 
 
-def observe(state: State, rss_force, params: Params, model: _Model | None = None, *,
-            contact_smoothing=None) -> StepOutput:
+def observe(state: State, rss_force: ArrayLike, params: Params, model: _Model | None = None, *,
+            contact_smoothing: ArrayLike | None = None) -> StepOutput:
     """Outputs at the state's grid point under `rss_force` (no step taken)."""
     if model is None:
         model = _model(params, state.grid, state.bit_direction.dtype, check_smoothing(contact_smoothing))

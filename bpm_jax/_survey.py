@@ -25,13 +25,19 @@ import functools
 import math
 import os
 import re
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ._params import _float, _values
+
+if TYPE_CHECKING:  # annotations only (`bpm_jax._typing`)
+    from ._trajectory import TrajectoryBase
+    from ._typing import ArrayLike
+    from ._units import Scales
+
 
 __all__ = [
     "direction_to_tangent",
@@ -72,7 +78,7 @@ def _angle_between(a, b):
 
 
 # -- directions ---------------------------------------------------------------------
-def direction_to_tangent(direction, azimuth0=0.0):
+def direction_to_tangent(direction: ArrayLike, azimuth0: ArrayLike = 0.0) -> jax.Array:
     """Unit hole tangent from the model's lateral hole direction.
 
     **Arguments:**
@@ -93,7 +99,7 @@ def direction_to_tangent(direction, azimuth0=0.0):
     return v / jnp.sqrt(jnp.sum(v * v, axis=-1, keepdims=True))
 
 
-def tangent_to_direction(tangent, azimuth0=0.0):
+def tangent_to_direction(tangent: ArrayLike, azimuth0: ArrayLike = 0.0) -> jax.Array:
     """Inverse of `direction_to_tangent`: the model direction (Θ2, Θ3) of a tangent.
 
     With the tangent rotated into the frame of plane 2 (azimuth `azimuth0`):
@@ -109,14 +115,14 @@ def tangent_to_direction(tangent, azimuth0=0.0):
     return jnp.stack([jnp.arctan2(a, c), b / jnp.sqrt(a * a + c * c)], axis=-1)
 
 
-def angles_to_tangent(inclination, azimuth):
+def angles_to_tangent(inclination: ArrayLike, azimuth: ArrayLike) -> jax.Array:
     """Unit tangent ``(..., 3)`` in (north, east, down) from inclination and azimuth (radians)."""
     i, a = _float(inclination), _float(azimuth)
     si = jnp.sin(i)
     return jnp.stack([si * jnp.cos(a), si * jnp.sin(a), jnp.cos(i)], axis=-1)
 
 
-def tangent_to_angles(tangent, azimuth0=0.0):
+def tangent_to_angles(tangent: ArrayLike, azimuth0: ArrayLike = 0.0) -> tuple[jax.Array, jax.Array]:
     """Inclination and azimuth (radians) of a tangent in (north, east, down).
 
     **Arguments:**
@@ -139,7 +145,7 @@ def tangent_to_angles(tangent, azimuth0=0.0):
 
 
 # -- minimum curvature ----------------------------------------------------------------
-def ratio_factor(dogleg):
+def ratio_factor(dogleg: ArrayLike) -> jax.Array:
     """Minimum-curvature ratio factor RF = tan(β/2)/(β/2) of a dogleg β (radians).
 
     Below β/2 = 0.05 a five-term series in (β/2)² is used (truncation < 1e-15), with
@@ -193,8 +199,9 @@ def _check_stations(md, inc=None, degrees=True):
                 raise ValueError(f"inclination must lie in [0, {top:g}] ({'degrees' if degrees else 'radians'})")
 
 
-def minimum_curvature(md, inclination, azimuth, *, degrees=True, start=(0.0, 0.0, 0.0),
-                      course_length=COURSE_LENGTH) -> MinimumCurvature:
+def minimum_curvature(md: ArrayLike, inclination: ArrayLike, azimuth: ArrayLike, *, degrees: bool = True,
+                      start: ArrayLike = (0.0, 0.0, 0.0),
+                      course_length: ArrayLike = COURSE_LENGTH) -> MinimumCurvature:
     """Well positions from survey stations by the minimum-curvature method.
 
     Between stations the hole is taken as the circular arc that matches both
@@ -269,7 +276,8 @@ def _left_limits(direction, rss_force):
     return jnp.where(jump[:, None], extrap, d[1:])
 
 
-def well_path(traj, scales=None, *, azimuth0_deg=0.0, start=(0.0, 0.0, 0.0)) -> WellPath:
+def well_path(traj: TrajectoryBase, scales: Scales | None = None, *, azimuth0_deg: ArrayLike = 0.0,
+              start: ArrayLike = (0.0, 0.0, 0.0)) -> WellPath:
     """Hole centreline (north, east, TVD) of a simulated `Trajectory`.
 
     Integrates the unit tangent (`direction_to_tangent` of the hole direction Θ0)
@@ -324,7 +332,7 @@ class Survey(NamedTuple):
     dls: Any
 
 
-def survey_from_stations(md, inclination, azimuth, *, start=(0.0, 0.0, 0.0)) -> Survey:
+def survey_from_stations(md: ArrayLike, inclination: ArrayLike, azimuth: ArrayLike, *, start: ArrayLike = (0.0, 0.0, 0.0)) -> Survey:
     """A `Survey` from MD [m], inclination [°] and azimuth [°] of its stations.
 
     Positions follow from `minimum_curvature` starting at `start` = (north, east,
@@ -340,7 +348,8 @@ def _survey_from_stations(md, inclination, azimuth, start):
     return Survey(md, inclination, jnp.mod(azimuth, 360.0), mc.tvd, mc.north, mc.east, mc.dls)
 
 
-def survey(traj, scales, interval=COURSE_LENGTH, *, azimuth0_deg=0.0, stations=None) -> Survey:
+def survey(traj: TrajectoryBase, scales: Scales, interval: ArrayLike = COURSE_LENGTH, *, azimuth0_deg: ArrayLike = 0.0,
+           stations: ArrayLike | None = None) -> Survey:
     """Survey of a simulated hole: stations every `interval` metres of MD.
 
     The hole direction Θ0 is interpolated linearly (in ξ) to each station's MD and
@@ -405,7 +414,7 @@ _COLUMNS = ("MD_m", "INC_deg", "AZI_deg", "TVD_m", "N_m", "E_m", "DLS_deg_per_30
 _FIELDS = ("md", "inclination", "azimuth", "tvd", "north", "east", "dls")
 
 
-def write_survey_csv(path, survey: Survey) -> str:
+def write_survey_csv(path: str | os.PathLike, survey: Survey) -> str:
     """Write a `Survey` as CSV: header ``MD_m,INC_deg,AZI_deg,TVD_m,N_m,E_m,DLS_deg_per_30m``.
 
     Values are written with 12 significant digits. Returns the path written.
@@ -462,7 +471,7 @@ def _header_index(names, lineno, path):
     return idx
 
 
-def read_survey_csv(path, *, start=None) -> Survey:
+def read_survey_csv(path: str | os.PathLike, *, start: ArrayLike | None = None) -> Survey:
     """Read a survey file and recompute its positions by minimum curvature.
 
     Accepts the CSV of `write_survey_csv` and plain MD / inclination / azimuth files

@@ -14,7 +14,7 @@ import math
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
@@ -28,6 +28,11 @@ from ._rollout import _simulate
 from ._step import make_grid
 from .contact import check_smoothing
 from .kinematics import as_kinematics
+
+if TYPE_CHECKING:  # annotations only (`bpm_jax._typing`)
+    from ._profile import ClearanceProfile
+    from ._typing import ArrayLike, KinematicsLike, RssFrame, RssLike
+
 
 __all__ = ["sweep", "SweepResult", "STATUS"]
 
@@ -278,8 +283,8 @@ class _Progress:
 
 
 def sweep(
-    params,
-    rss,
+    params: Params | Sequence[Params],
+    rss: RssLike,
     length: float,
     steps_per_unit: int = 50,
     *,
@@ -288,18 +293,18 @@ def sweep(
     chunk_size: int = 512,
     progress: bool | Callable[[int, int], None] = False,
     devices: Sequence[Any] | None = None,
-    initial_inclination=0.0,
-    initial_bit_inclination=None,
+    initial_inclination: ArrayLike = 0.0,
+    initial_bit_inclination: ArrayLike | None = None,
     ncp_sweeps: int = 2,
     ncp_polish: int = 10,
     blowup: float = 1.0,
     rate_tol: float = 1e-2,
-    contact_smoothing=None,
-    clearance_profile=None,
-    checkpoint=None,
-    kinematics="angles",
-    initial_azimuth=0.0,
-    rss_frame: str = "transported",
+    contact_smoothing: ArrayLike | None = None,
+    clearance_profile: ClearanceProfile | None = None,
+    checkpoint: int | bool | None = None,
+    kinematics: KinematicsLike = "angles",
+    initial_azimuth: ArrayLike = 0.0,
+    rss_frame: RssFrame = "transported",
 ) -> SweepResult:
     """Simulate many parameter sets and reduce each run to stability metrics.
 

@@ -30,7 +30,22 @@ SHARED_FIELDS = ("xi", "hole_direction", "bit_direction", "bit_tilt", "contact_f
 
 
 class TrajectoryBase:
-    """Base of the trajectories of every kinematics (module docstring)."""
+    """Base of the trajectories of every kinematics (module docstring). The
+    annotations name the shared fields for the type checker; each subclass (a
+    registered dataclass) declares them itself."""
+
+    xi: Any
+    hole_direction: Any
+    bit_direction: Any
+    bit_tilt: Any
+    contact_force: Any
+    stabilizer_offset: Any
+    bit_force: Any
+    bit_moment: Any
+    ideal_force: Any
+    rss_force: Any
+    ncp_residual: Any
+    gauge_force: Any
 
     def _check_azimuth0(self, azimuth0_deg):
         raise NotImplementedError  # pragma: no cover - interface

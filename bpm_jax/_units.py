@@ -22,7 +22,8 @@ weight on bit is W = H1 d1 (total weight on bit minus the bluntness term G1). Th
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -30,6 +31,11 @@ import numpy as np
 
 from ._params import Params, _float, _values
 from ._survey import COURSE_LENGTH, _angle_between, tangent_to_angles, well_path
+
+if TYPE_CHECKING:  # annotations only (`bpm_jax._typing`)
+    from ._trajectory import TrajectoryBase
+    from ._typing import ArrayLike
+
 
 __all__ = ["Scales", "ScaledSetup", "from_physical", "FieldTrajectory", "to_field"]
 
@@ -143,24 +149,24 @@ def _static_lengths(values, name):
 
 def from_physical(
     *,
-    segment_lengths=None,
-    stabilizer_positions=None,
-    rss_pad_distance,
-    flexural_stiffness,
-    weight_on_bit,
-    distributed_weight=0.0,
-    clearance=None,
-    eta=None,
-    chi=None,
-    epsilon=None,
-    interface=None,
-    walk_deg=None,
-    flip_deg=None,
-    rss_limit_kn=None,
-    rss_force_kn=None,
-    tilt_limit_deg=None,
-    gauge_length=None,
-    gauge_clearance=None,
+    segment_lengths: Sequence[float] | None = None,
+    stabilizer_positions: Sequence[float] | None = None,
+    rss_pad_distance: ArrayLike | None,
+    flexural_stiffness: ArrayLike | None,
+    weight_on_bit: ArrayLike | None,
+    distributed_weight: ArrayLike | None = 0.0,
+    clearance: ArrayLike | None = None,
+    eta: ArrayLike | None = None,
+    chi: ArrayLike | None = None,
+    epsilon: ArrayLike | None = None,
+    interface: Sequence[ArrayLike] | None = None,
+    walk_deg: ArrayLike | None = None,
+    flip_deg: ArrayLike | None = None,
+    rss_limit_kn: ArrayLike | None = None,
+    rss_force_kn: ArrayLike | None = None,
+    tilt_limit_deg: ArrayLike | None = None,
+    gauge_length: ArrayLike | None = None,
+    gauge_clearance: ArrayLike | None = None,
 ) -> ScaledSetup:
     """Scaled model parameters from a BHA and bit described in SI units.
 
@@ -421,7 +427,8 @@ def _turn_rate_of(tangent, md):
     return jnp.concatenate([one[:1], mid, one[-1:]])
 
 
-def to_field(traj, scales: Scales, azimuth0_deg=0.0, course_length=COURSE_LENGTH) -> FieldTrajectory:
+def to_field(traj: TrajectoryBase, scales: Scales, azimuth0_deg: ArrayLike = 0.0,
+             course_length: ArrayLike = COURSE_LENGTH) -> FieldTrajectory:
     """A `Trajectory` in field units (metres, degrees, °/30 m, kN).
 
     **Arguments:**

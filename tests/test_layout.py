@@ -1,5 +1,6 @@
 """The package layout: no import cycles among bpm_jax's modules (module-level or
-deferred imports inside functions alike), and the documented building blocks."""
+deferred imports inside functions alike; imports for annotations only, under
+``if TYPE_CHECKING:``, never run and are not counted), and the documented building blocks."""
 
 import ast
 import pathlib
@@ -23,7 +24,13 @@ def _imports():
         mod = _module_name(path)
         pkg = mod if path.name == "__init__.py" else mod.rsplit(".", 1)[0]
         deps = set()
-        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        # imports under `if TYPE_CHECKING:` never run (annotations only): not edges
+        typing_only = {id(n) for b in ast.walk(tree) if isinstance(b, ast.If) and ast.unparse(b.test) == "TYPE_CHECKING"
+                       for stmt in b.body for n in ast.walk(stmt)}
+        for node in ast.walk(tree):
+            if id(node) in typing_only:
+                continue
             if isinstance(node, ast.ImportFrom) and node.level:
                 base = pkg.split(".")
                 base = base[: len(base) - node.level + 1]
@@ -66,3 +73,19 @@ def test_building_blocks_are_importable_from_internal():
 
     for name in internal.__all__:
         assert getattr(internal, name) is not None, name
+
+
+def test_public_functions_are_annotated():
+    # every public function states its parameter and return types (`bpm_jax._typing`)
+    import inspect
+
+    missing = []
+    for name in dir(bpm_jax):
+        f = getattr(bpm_jax, name)
+        if name.startswith("_") or not inspect.isfunction(f):
+            continue
+        sig = inspect.signature(f)
+        missing += [f"{name}({p})" for p, v in sig.parameters.items() if v.annotation is inspect.Parameter.empty]
+        if sig.return_annotation is inspect.Signature.empty:
+            missing.append(f"{name} -> ?")
+    assert not missing, missing

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -9,6 +11,10 @@ import numpy as np
 from ._linalg import isotropic_compliance
 from ._solver import residual, residual_jit, solve_jit
 from ._walls import Circle, Ellipse
+
+if TYPE_CHECKING:  # annotations only (`bpm_jax._typing`)
+    from .._typing import ArrayLike
+
 
 __all__ = ["solve_contact", "contact_residual", "solve_contact_ellipse", "ellipse_contact_residual",
            "project_ellipse", "check_smoothing", "check_ellipse_axes", "as_blocks"]
@@ -71,8 +77,8 @@ def _ellipse(axes, angle, m, dtype):
                    jnp.broadcast_to(jnp.asarray(angle, dtype=dtype), (m,)))
 
 
-def solve_contact(q, compliance, clearance, init=None, *, sweeps: int = 2, polish: int = 10,
-                  smoothing=None):
+def solve_contact(q: ArrayLike, compliance: ArrayLike, clearance: ArrayLike, init: ArrayLike | None = None, *,
+                  sweeps: int = 2, polish: int = 10, smoothing: ArrayLike | None = None) -> jax.Array:
     """Wall forces on the non-ideal stabilizers in circular holes.
 
     **Arguments:**
@@ -98,7 +104,7 @@ def solve_contact(q, compliance, clearance, init=None, *, sweeps: int = 2, polis
                      int(sweeps), int(polish))
 
 
-def contact_residual(q, Cb, R, F, smoothing=None):
+def contact_residual(q: ArrayLike, Cb: ArrayLike, R: ArrayLike, F: ArrayLike, smoothing: ArrayLike | None = None) -> jax.Array:
     """KKT residual per stabilizer in circular holes, in scaled length units.
 
     ``max(penetration, |δ_i + R_i F_i/|F_i||)``: zero iff ``F`` solves the contact
@@ -109,8 +115,9 @@ def contact_residual(q, Cb, R, F, smoothing=None):
     return residual(_circle(R, q.shape[0], q.dtype, smoothing), q, as_blocks(Cb, q.dtype), jnp.asarray(F, q.dtype))
 
 
-def solve_contact_ellipse(q, compliance, axes, angle=0.0, init=None, *, sweeps: int = 2, polish: int = 10,
-                          smoothing=None):
+def solve_contact_ellipse(q: ArrayLike, compliance: ArrayLike, axes: ArrayLike, angle: ArrayLike = 0.0,
+                          init: ArrayLike | None = None, *, sweeps: int = 2, polish: int = 10,
+                          smoothing: ArrayLike | None = None) -> jax.Array:
     """Wall forces on the non-ideal stabilizers in elliptical holes.
 
     **Arguments:**
@@ -144,7 +151,8 @@ def solve_contact_ellipse(q, compliance, axes, angle=0.0, init=None, *, sweeps: 
     return solve_jit(wall, q, as_blocks(compliance, q.dtype), F0, int(sweeps), int(polish))
 
 
-def ellipse_contact_residual(q, compliance, axes, angle, F, smoothing=None):
+def ellipse_contact_residual(q: ArrayLike, compliance: ArrayLike, axes: ArrayLike, angle: ArrayLike, F: ArrayLike,
+                             smoothing: ArrayLike | None = None) -> jax.Array:
     """KKT residual per stabilizer in elliptical holes (scaled length units), ``(m,)``.
 
     ``max(penetration, |δ_i + ∇h_i(F_i)|)`` (the second term only where ``F_i ≠ 0``),
@@ -161,7 +169,7 @@ def ellipse_contact_residual(q, compliance, axes, angle, F, smoothing=None):
     return residual_jit(wall, q, as_blocks(compliance, q.dtype), jnp.asarray(F, q.dtype))
 
 
-def project_ellipse(p, a, b, angle=0.0):
+def project_ellipse(p: ArrayLike, a: ArrayLike, b: ArrayLike, angle: ArrayLike = 0.0) -> jax.Array:
     """Euclidean projection of points onto filled ellipses.
 
     **Arguments:** `p` ``(..., 2)`` points (plane 2, plane 3); `a ≥ b ≥ 0` semi-axes and

@@ -68,12 +68,16 @@ handled exactly (``δ_i = 0``).
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import jax
 import jax.numpy as jnp
 
 from ._linalg import complex_parts, safe_norm, unit
+
+if TYPE_CHECKING:  # annotations only (`bpm_jax._typing`)
+    from .._typing import ArrayLike
+
 
 __all__ = ["Wall", "Circle", "Ellipse", "Smoothed", "single_contact", "smooth_single_contact",
            "ellipse_single_contact", "ellipse_support"]
@@ -118,7 +122,7 @@ class Wall:
 
 
 # -- circles ---------------------------------------------------------------------------------
-def single_contact(q, block, R):
+def single_contact(q: ArrayLike, block: ArrayLike, R: ArrayLike) -> jax.Array:
     """Closed-form solution for one stabilizer: ``δ = q + c F`` with ``c = a + bJ``, ``a > 0``.
 
     Free (``F = 0``) when ``|q| ≤ R``; otherwise ``δ = R e`` on the wall and
@@ -143,7 +147,7 @@ def single_contact(q, block, R):
     return jnp.where(on[..., None], F, 0.0)
 
 
-def smooth_single_contact(q, block, R, mu, newton: int = 2):
+def smooth_single_contact(q: ArrayLike, block: ArrayLike, R: ArrayLike, mu: ArrayLike, newton: int = 2) -> jax.Array:
     """Smoothed single-stabilizer solution of ``q + c F + R F/(|F| + μ) = 0``.
 
     For ``c = a + bJ`` (``a > 0``): ``F = −q/(c + s)`` with ``s = R/(|F| + μ)`` and
