@@ -20,7 +20,7 @@ The concrete observers:
 
 - `SaveAll` (the default of `simulate`): every output, assembled by the kinematics
   into its trajectory;
-- `FinalState`: only the step output at ξ = length (no per-step storage);
+- `FinalState`: only the trajectory's last sample, at ξ = length (no per-step storage);
 - `StabilityMetrics`: `sweep`'s on-the-fly stability and limit-cycle metrics.
 
 A new way of recording is a new observer, not a new rollout.
@@ -74,14 +74,19 @@ class SaveAll(Observer):
 
 @dataclasses.dataclass(frozen=True)
 class FinalState(Observer):
-    """Record nothing per step: the result is the step output at ξ = length (a
-    `StepOutput` or `ExactStepOutput`); memory O(1) in the length."""
+    """Record nothing per step: the result is the kinematics' trajectory at ξ = length
+    only, its fields without the sample axis (e.g. ``bit_tilt`` ``(2,)``, ``xi`` a
+    scalar): what ``simulate(...)`` gives at index ``-1``, with memory O(1) in the
+    length (e.g. for gradients of an end state)."""
 
     def update(self, carry, output, index, ctx):
         return carry, None
 
     def finalize(self, carry, saved, last, forces, ctx):
-        return last
+        one = jax.tree_util.tree_map(lambda a: a[None], last)
+        traj = ctx.kinematics.assemble(one, forces[-1:], ctx.grid, 0, ctx.dtype, ctx.start)
+        traj = dataclasses.replace(traj, xi=jnp.full((1,), ctx.N * ctx.grid.h, ctx.dtype))
+        return jax.tree_util.tree_map(lambda a: a[0], traj)
 
 
 def _norm(v):

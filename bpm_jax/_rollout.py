@@ -101,11 +101,11 @@ def simulate(
       `bpm_jax.kinematics.Exact(rss_frame)`, which may be passed instead; every
       kinematics runs through the same rollout (`bpm_jax.internal.rollout`).
     - `observer`: static; what the rollout records. ``None`` (default) or
-      `bpm_jax.SaveAll()`: the trajectory. `bpm_jax.FinalState()`: only the step
-      output at ξ = `length` (a `StepOutput`/`ExactStepOutput`, the last sample of
-      the trajectory; memory O(1) in the length, e.g. for gradients of an end
-      state). `bpm_jax.StabilityMetrics(window, blowup)`: `sweep`'s metrics of this
-      one run (`bpm_jax._observers` documents the interface for your own).
+      `bpm_jax.SaveAll()`: the trajectory. `bpm_jax.FinalState()`: only the last sample
+      of the trajectory, at ξ = `length` (the same type, fields without the sample
+      axis; memory O(1) in the length, e.g. for gradients of an end state).
+      `bpm_jax.StabilityMetrics(window, blowup)`: `sweep`'s metrics of this one run
+      (`bpm_jax._observers` documents the interface for your own).
 
     **Returns:** a `Trajectory` (an `ExactTrajectory` for the exact kinematics) with
     ``N + 1`` samples, or what `observer` returns. Works under `jax.jit`

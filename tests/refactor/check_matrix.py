@@ -21,6 +21,13 @@ from . import matrix
 
 jax.config.update("jax_enable_x64", True)
 
+@pytest.fixture(autouse=True)
+def _release_per_case():
+    # every case compiles ~20 programs: release them after each (see conftest.py)
+    yield
+    jax.clear_caches()
+
+
 NAMES = [n for n in matrix.CASE_NAMES if os.path.exists(os.path.join(matrix.REFERENCE, n + ".npz"))]
 
 
