@@ -444,30 +444,17 @@ def _profile(t, params, ell, run_length):
     if m == 0:
         raise ScenarioError("[profile]: this BHA has no non-ideal stabilizer (nothing to profile)")
 
-    def length(key, required=False, positive=False, nonneg=False):
+    def length(key, required=False, many=False, **checks):
+        """A scaled length (or `many` lengths) from ``key`` or from metres in ``key_m``."""
         km = key + "_m"
         if key in t and km in t:
             raise ScenarioError(f"[profile]: give {key} or {km}, not both")
-        if km in t:
-            if ell is None:
-                raise ScenarioError(f"[profile] {km}: metres need a [physical] scenario (use {key})")
-            return _number(t[km], f"[profile] {km}", positive=positive, nonneg=nonneg) / ell
-        if key in t:
-            return _number(t[key], f"[profile] {key}", positive=positive, nonneg=nonneg)
-        if required:
-            raise ScenarioError(f"[profile] {key}: missing (or {km})")
-        return None
-
-    def lengths(key, required=False):
-        km = key + "_m"
-        if key in t and km in t:
-            raise ScenarioError(f"[profile]: give {key} or {km}, not both")
-        if km in t:
-            if ell is None:
-                raise ScenarioError(f"[profile] {km}: metres need a [physical] scenario (use {key})")
-            return _numbers(t[km], f"[profile] {km}") / ell
-        if key in t:
-            return _numbers(t[key], f"[profile] {key}")
+        if km in t and ell is None:
+            raise ScenarioError(f"[profile] {km}: metres need a [physical] scenario (use {key})")
+        for k, unit in ((km, ell), (key, 1.0)):
+            if k in t:
+                v = _numbers(t[k], f"[profile] {k}") if many else _number(t[k], f"[profile] {k}", **checks)
+                return v / unit
         if required:
             raise ScenarioError(f"[profile] {key}: missing (or {km})")
         return None
@@ -495,9 +482,9 @@ def _profile(t, params, ell, run_length):
                 spacing=length("spacing", required=True, positive=True),
                 length=max(span if span is not None else run_length, end), minor=np.asarray(b),
                 minor_enlargement=length("minor_enlargement", nonneg=True), angle=angle, kind=interp)
-        depths = lengths("depths", required=True)
-        major = lengths("major", required=True)
-        minor = lengths("minor")
+        depths = length("depths", required=True, many=True)
+        major = length("major", required=True, many=True)
+        minor = length("minor", many=True)
         if angle is not None and angle.ndim == 1 and depths.ndim == 1 and angle.shape[0] == m and m != len(depths):
             angle = np.broadcast_to(angle, (len(depths), m))
         return ClearanceProfile.from_samples(depths, major, minor, angle, kind=interp)
