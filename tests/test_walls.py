@@ -153,8 +153,8 @@ def test_wall_options_validation():
 def test_steady_state_takes_simulates_walls_and_refuses_what_has_no_steady_state():
     # smoothed elliptical walls with a saturated bit gauge: the steady state is where a long
     # simulate() with the same walls settles (the smoothing covers the gauge row in both)
-    p = bpm.Params(segments=(1.0, 1.0, 1.0), eta_pi=0.5, walk=0.1, flip=0.05, clearance=(2e-3, 3e-3),
-                   clearance_minor=(1e-3, 2e-3), clearance_angle=(0.3, -0.4), tilt_limit=0.004)
+    p = bpm.Params(segments=(1.0, 1.0), eta_pi=0.5, walk=0.1, flip=0.05, clearance=2e-3, clearance_minor=1e-3,
+                   clearance_angle=0.3, tilt_limit=0.004)
     f = jnp.array([0.03, 0.01])
     mu = 2e-3
     ss = bpm.steady_state(p, f, contact_smoothing=mu)
@@ -169,7 +169,7 @@ def test_steady_state_takes_simulates_walls_and_refuses_what_has_no_steady_state
     hard = bpm.steady_state(p, f)
     assert 1e-6 < np.abs(np.asarray(hard.curvature - ss.curvature)).max() < 1e-2
     with pytest.raises(ValueError, match="clearance_profile"):
-        bpm.steady_state(p, f, clearance_profile=bpm.ClearanceProfile.constant(np.array([2e-3, 3e-3])))
+        bpm.steady_state(p, f, clearance_profile=bpm.ClearanceProfile.constant(np.array([2e-3])))
     with pytest.raises(ValueError, match="kinematics"):
         bpm.steady_state(p, f, kinematics="exact")
     with pytest.raises(ValueError, match="contact_smoothing"):
