@@ -179,24 +179,19 @@ def _stability(sc, out: Path, contact=None) -> list[Path]:
 
     from . import plot
     from ._stability import onset_curve
-    from ._steady import check_steady_options
-
     opts = dict(sc.stability)
     contact = contact or opts["contact"]
-    try:
-        check_steady_options(sc.options.get("clearance_profile"), what="the linear stability analysis")
-    except ValueError as err:
-        raise SystemExit(f"bpm-jax stability: {err}") from None
-    if sc.exact:
-        print("note: the linear analysis is the same for both kinematics (they linearise to the same lateral "
-              "equations about a straight hole); kinematics = \"exact\" applies to run and sweep")
     if "contact_smoothing" in sc.options:
         print("note: the onsets linearise the exact (Signorini) contact law; contact_smoothing applies to run "
               "and sweep")
     force = opts["force"] if contact == "steady" else None
-    curves = [onset_curve(sc.params, name, vals, contact=contact, rss=force,
-                          eta_pi_range=opts["eta_pi_range"], n=opts["n"])
-              for name, vals in opts["curves"].items()]
+    try:  # the scenario's kinematics and profile, checked by the stability functions themselves
+        curves = [onset_curve(sc.params, name, vals, contact=contact, rss=force, eta_pi_range=opts["eta_pi_range"],
+                              n=opts["n"], kinematics=sc.options.get("kinematics", "angles"),
+                              clearance_profile=sc.options.get("clearance_profile"))
+                  for name, vals in opts["curves"].items()]
+    except ValueError as err:
+        raise SystemExit(f"bpm-jax stability: {err}") from None
     rows = []
     for c in curves:
         deg = c.parameter in ("walk", "flip")

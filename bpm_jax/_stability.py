@@ -55,7 +55,8 @@ from ._bit import bit_rate, hole_direction
 from ._params import LEAF_NAMES, PER_STABILIZER, Params, _values
 
 if TYPE_CHECKING:  # annotations only (`bpm_jax._typing`)
-    from ._typing import ArrayLike, Contact, RssLike
+    from ._profile import ClearanceProfile
+    from ._typing import ArrayLike, Contact, KinematicsLike, RssLike
 
 
 __all__ = ["contact_tangent", "characteristic_matrix", "generator_matrix", "linear_boundaries", "stability_boundary",
@@ -75,9 +76,26 @@ HOPF_STATUS = (
 )
 
 
-def _check_contact(contact):
+def _check_contact(contact, kinematics="angles", contact_smoothing=None, clearance_profile=None):
+    """The contact linearisation, and `simulate`'s options: accepted where the linear
+    analysis is the same, refused with the reason where it has none."""
     if contact not in _CONTACTS:
         raise ValueError(f"contact must be one of {_CONTACTS}, got {contact!r}")
+    from ._steady import check_steady_options
+
+    what = "the linear stability analysis"
+    check_steady_options(clearance_profile, "angles", what)
+    if contact == "steady":  # about steady_state's arc, computed in the lateral model
+        check_steady_options(None, kinematics, what + ' with contact="steady"')
+    else:  # about a straight hole both kinematics linearise to the same equations
+        from .kinematics import as_kinematics
+
+        as_kinematics(kinematics)
+    if contact_smoothing is not None:
+        raise ValueError(f"{what} linearises the exact (Signorini) contact law; contact_smoothing regularises "
+                         "the rollout for gradients and has no linear analysis here: leave it out")
+
+
 
 
 def _steady_linearisation(params: Params, rss_force, inclination=0.0):
@@ -382,7 +400,8 @@ def _default_starts(re=(-6.0, 2.0), im_max=40.0):
 def linear_stability(params: Params, contact: Contact = "ideal", rss: RssLike | None = None, *, n_roots: int = 6,
                      inclination: ArrayLike = 0.0, method: Literal["spectral", "grid"] = "spectral", order: int = 64,
                      region: tuple[float, float] = (-8.0, 60.0), starts: ArrayLike | None = None,
-                     iterations: int = 60) -> StabilityResult:
+                     iterations: int = 60, kinematics: KinematicsLike = "angles",
+                     contact_smoothing: ArrayLike | None = None, clearance_profile: ClearanceProfile | None = None) -> StabilityResult:
     """Rightmost characteristic roots for a fixed contact set (host-side helper).
 
     ``method="spectral"`` (default): the eigenvalues of the Chebyshev
@@ -399,8 +418,14 @@ def linear_stability(params: Params, contact: Contact = "ideal", rss: RssLike | 
     about the constant-curvature state of the constant RSS force `rss` (2,), with
     the contact tangent from the NCP's JVP (and the bit gauge when the steady tilt
     is saturated).
+
+    `kinematics`, `contact_smoothing`, `clearance_profile`: `simulate`'s options, for one
+    set of keywords across front ends. Both kinematics linearise to the same equations
+    about a straight hole (``"ideal"``, ``"free"``); ``"steady"`` linearises about
+    `steady_state`'s arc and, like it, refuses ``"exact"``. Smoothing and profiles raise
+    with the reason: the analysis is of the exact contact law with fixed walls.
     """
-    _check_contact(contact)
+    _check_contact(contact, kinematics, contact_smoothing, clearance_profile)
     if method not in ("spectral", "grid"):
         raise ValueError(f'method must be "spectral" or "grid", got {method!r}')
     if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or order < 4:
@@ -727,7 +752,8 @@ def _check_int(name, v, least):
 def critical_eta_pi(params: Params, contact: Contact = "ideal", rss: RssLike | None = None, *, guess: float | None = None,
                     inclination: ArrayLike = 0.0,
                     iterations: int = 30, segments: ArrayLike | None = None, eta_pi_range: tuple[float, float] = (0.02, 2.0), n: int = 40,
-                    order: int = 32) -> HopfPoint:
+                    order: int = 32, kinematics: KinematicsLike = "angles",
+                    contact_smoothing: ArrayLike | None = None, clearance_profile: ClearanceProfile | None = None) -> HopfPoint:
     """The onset ηΠ*: the largest ηΠ at which stability is lost as ηΠ decreases.
 
     The same definition as `stability_boundary`'s ``onset`` (and the same
@@ -751,8 +777,14 @@ def critical_eta_pi(params: Params, contact: Contact = "ideal", rss: RssLike | N
     ignored. Multiply `pitch` by ℓ1 for metres. For ``contact="steady"`` the
     steady state of the constant force `rss` is recomputed at each ηΠ. Compiled
     once per BHA structure and option set: new values do not recompile.
+
+    `kinematics`, `contact_smoothing`, `clearance_profile`: `simulate`'s options, for one
+    set of keywords across front ends. Both kinematics linearise to the same equations
+    about a straight hole (``"ideal"``, ``"free"``); ``"steady"`` linearises about
+    `steady_state`'s arc and, like it, refuses ``"exact"``. Smoothing and profiles raise
+    with the reason: the analysis is of the exact contact law with fixed walls.
     """
-    _check_contact(contact)
+    _check_contact(contact, kinematics, contact_smoothing, clearance_profile)
     if contact == "steady" and rss is None:
         raise ValueError('contact="steady" needs rss (the constant RSS force of the steady state)')
     segs = None if segments is None else _segment_values(params, segments, contact)
@@ -801,7 +833,8 @@ class StabilityBoundary(NamedTuple):
 
 def stability_boundary(params: Params, contact: Contact = "ideal", rss: RssLike | None = None, *,
                        eta_pi_range: tuple[float, float] = (0.02, 2.0), n: int = 40, inclination: ArrayLike = 0.0,
-                       order: int = 32) -> StabilityBoundary:
+                       order: int = 32, kinematics: KinematicsLike = "angles",
+                       contact_smoothing: ArrayLike | None = None, clearance_profile: ClearanceProfile | None = None) -> StabilityBoundary:
     """Scan the spectral abscissa over ηΠ and locate every Hopf crossing (host side).
 
     The abscissa (max Re s over the non-zero eigenvalues of `generator_matrix`) is
@@ -811,8 +844,14 @@ def stability_boundary(params: Params, contact: Contact = "ideal", rss: RssLike 
     `critical_eta_pi` (same scan, same refinement). ``contact="steady"``
     recomputes the steady state of the constant `rss` force at every ηΠ (a
     stabilizer may be on the wall at one ηΠ and float at another).
+
+    `kinematics`, `contact_smoothing`, `clearance_profile`: `simulate`'s options, for one
+    set of keywords across front ends. Both kinematics linearise to the same equations
+    about a straight hole (``"ideal"``, ``"free"``); ``"steady"`` linearises about
+    `steady_state`'s arc and, like it, refuses ``"exact"``. Smoothing and profiles raise
+    with the reason: the analysis is of the exact contact law with fixed walls.
     """
-    _check_contact(contact)
+    _check_contact(contact, kinematics, contact_smoothing, clearance_profile)
     _check_range(eta_pi_range)
     lo, hi = (float(v) for v in eta_pi_range)
     n = _check_int("n", n, 2)
@@ -855,18 +894,21 @@ def stability_boundary(params: Params, contact: Contact = "ideal", rss: RssLike 
                              etas, a, np.array(refined, dtype=bool), hop.status_name())
 
 
-def linear_boundaries(params: Params, rss_force: ArrayLike, clearances: ArrayLike, *, eta_pi_range: tuple[float, float] = (0.02, 2.0),
-                      n: int = 40,
-                      inclination: ArrayLike = 0.0, order: int = 32) -> dict:
+def linear_boundaries(params: Params, rss_force: ArrayLike, clearances: ArrayLike, *,
+                      eta_pi_range: tuple[float, float] = (0.02, 2.0), n: int = 40, inclination: ArrayLike = 0.0,
+                      order: int = 32, kinematics: KinematicsLike = "angles", contact_smoothing: ArrayLike | None = None,
+                      clearance_profile: ClearanceProfile | None = None) -> dict:
     """The three linear stability boundaries for an (ηΠ, R̃*) map (host side).
 
     Returns ``{"ideal": ηΠ*, "free": ηΠ*, "steady": (clearances, ηΠ*(R̃*))}``: the
     onsets of `critical_eta_pi` / `stability_boundary` (NaN where there is none
     in range). The steady boundary linearises about the steady state of the
     constant `rss_force` for each clearance (the same clearance for every
-    non-ideal stabilizer), all clearances in one batched call.
+    non-ideal stabilizer), all clearances in one batched call. `kinematics`,
+    `contact_smoothing`, `clearance_profile`: as for `stability_boundary`.
     """
-    kw = dict(eta_pi_range=eta_pi_range, n=n, inclination=inclination, order=order)
+    kw = dict(eta_pi_range=eta_pi_range, n=n, inclination=inclination, order=order, kinematics=kinematics,
+              contact_smoothing=contact_smoothing, clearance_profile=clearance_profile)
     cl = np.asarray(clearances, dtype=float).ravel()
     steady = onset_curve(params, "clearance", cl, contact="steady", rss=rss_force, **kw).eta_pi if cl.size else cl
     return {
@@ -906,7 +948,8 @@ ONSET_PARAMETERS = ("walk", "flip", "epsilon", "rss_position", "weight", "cleara
 
 def onset_curve(params: Params, parameter: str, values: ArrayLike, *, contact: Contact = "ideal", rss: RssLike | None = None,
                 inclination: ArrayLike = 0.0,
-                eta_pi_range: tuple[float, float] = (0.02, 2.0), n: int = 40, order: int = 32) -> OnsetCurve:
+                eta_pi_range: tuple[float, float] = (0.02, 2.0), n: int = 40, order: int = 32, kinematics: KinematicsLike = "angles",
+                contact_smoothing: ArrayLike | None = None, clearance_profile: ClearanceProfile | None = None) -> OnsetCurve:
     """ηΠ* against one parameter: `critical_eta_pi` vmapped over `values` in one
     jitted call (host side; values are validated like `Params`).
 
@@ -914,6 +957,12 @@ def onset_curve(params: Params, parameter: str, values: ArrayLike, *, contact: C
     walk makes a BHA more prone to spiraling) or ``"flip"``; any traced `Params`
     leaf in `ONSET_PARAMETERS` works (a clearance value is applied to every
     non-ideal stabilizer). Walk and flip values are in radians.
+
+    `kinematics`, `contact_smoothing`, `clearance_profile`: `simulate`'s options, for one
+    set of keywords across front ends. Both kinematics linearise to the same equations
+    about a straight hole (``"ideal"``, ``"free"``); ``"steady"`` linearises about
+    `steady_state`'s arc and, like it, refuses ``"exact"``. Smoothing and profiles raise
+    with the reason: the analysis is of the exact contact law with fixed walls.
     """
     if parameter not in ONSET_PARAMETERS:
         raise ValueError(f"parameter must be one of {ONSET_PARAMETERS}, got {parameter!r}")
@@ -922,7 +971,7 @@ def onset_curve(params: Params, parameter: str, values: ArrayLike, *, contact: C
         raise ValueError("values must not be empty")
     for v in vals:  # the constructor's checks, value by value
         params.replace(**{parameter: float(v)})
-    _check_contact(contact)
+    _check_contact(contact, kinematics, contact_smoothing, clearance_profile)
     if contact == "steady" and rss is None:
         raise ValueError('contact="steady" needs rss (the constant RSS force of the steady state)')
     _check_range(eta_pi_range)

@@ -154,3 +154,19 @@ def test_critical_eta_pi_vmaps_over_segment_values():
     assert float(g) == pytest.approx(fd, rel=1e-4)
     with pytest.raises(ValueError, match="λ_\\(1\\) = 1"):
         bpm.critical_eta_pi(bench(), segments=[2.0, 1.0])
+
+
+def test_stability_functions_take_simulates_options_or_say_why_not():
+    p = bpm.Params(segments=(1.0, 1.0), rss_position=1 / 6, eta_pi=0.3, epsilon=0.1, walk=0.2, clearance=0.0)
+    # both kinematics linearise to the same equations about a straight hole
+    a = bpm.critical_eta_pi(p)
+    b = bpm.critical_eta_pi(p, kinematics="exact")
+    assert float(a.eta_pi) == float(b.eta_pi) and np.isfinite(float(a.eta_pi))
+    with pytest.raises(ValueError, match="exact \\(Signorini\\) contact law"):
+        bpm.critical_eta_pi(p, contact_smoothing=1e-3)
+    with pytest.raises(ValueError, match="clearance_profile"):
+        bpm.stability_boundary(p, clearance_profile=bpm.ClearanceProfile.constant(np.array([0.01])))
+    with pytest.raises(ValueError, match="kinematics"):
+        bpm.linear_stability(p.replace(clearance=0.01), "steady", jnp.array([0.02, 0.0]), kinematics="exact")
+    with pytest.raises(ValueError, match="kinematics"):
+        bpm.onset_curve(p, "walk", [0.1], kinematics="euler")
