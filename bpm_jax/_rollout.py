@@ -88,8 +88,8 @@ def simulate(
       every integrator stage), so a change at depth ξ_w reaches it only once the
       bit has drilled to ξ_w + s̃_k. Replaces `params.clearance`,
       `clearance_minor` and `clearance_angle`; its values may be traced (vmap,
-      grad). Elliptical walls and profiles use the contact solver of
-      `bpm_jax._ellipse` (no `contact_smoothing`).
+      grad). Its ellipses are `bpm_jax.contact.Ellipse` walls of the one contact
+      solver, and combine with `contact_smoothing`.
     - `kinematics`: static. ``"angles"`` (default): the seed's (inclination,
       azimuthal arc) angle variables. ``"exact"``: hole tangent and bit axis as unit
       3-vectors (`bpm_jax.simulate_exact`, which documents the transported lateral

@@ -53,6 +53,9 @@ import numpy as np
 from ._bha import bha_statics, contact_compliance
 from ._bit import bit_rate, hole_direction
 from ._params import LEAF_NAMES, PER_STABILIZER, Params, _values
+from ._steady import check_steady_options, steady_state
+from ._step import _solve_walls, static_contact
+from .kinematics import as_kinematics
 
 if TYPE_CHECKING:  # annotations only (`bpm_jax._typing`)
     from ._profile import ClearanceProfile
@@ -81,15 +84,11 @@ def _check_contact(contact, kinematics="angles", contact_smoothing=None, clearan
     analysis is the same, refused with the reason where it has none."""
     if contact not in _CONTACTS:
         raise ValueError(f"contact must be one of {_CONTACTS}, got {contact!r}")
-    from ._steady import check_steady_options
-
     what = "the linear stability analysis"
     check_steady_options(clearance_profile, "angles", what)
     if contact == "steady":  # about steady_state's arc, computed in the lateral model
         check_steady_options(None, kinematics, what + ' with contact="steady"')
     else:  # about a straight hole both kinematics linearise to the same equations
-        from .kinematics import as_kinematics
-
         as_kinematics(kinematics)
     if contact_smoothing is not None:
         raise ValueError(f"{what} linearises the exact (Signorini) contact law; contact_smoothing regularises "
@@ -106,9 +105,6 @@ def _steady_linearisation(params: Params, rss_force, inclination=0.0):
     tilt limit (`bpm_jax._step.static_contact`): the offsets ``q`` are those the
     rows would have without any row force (the stabilizer offsets δ and the tilt ψ).
     """
-    from ._steady import steady_state
-    from ._step import _solve_walls, static_contact
-
     ss = steady_state(params, rss_force, inclination)
     dt = ss.contact_force.dtype
     gauge = params.has_tilt_limit

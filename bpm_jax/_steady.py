@@ -30,6 +30,7 @@ from ._bit import bit_rate, hole_direction, rotate
 from ._params import Params
 from ._step import _residual_walls, _solve_walls, gauge_radius, param_walls
 from .contact import Circle, check_smoothing, isotropic_compliance
+from .kinematics import Angles, as_kinematics
 
 if TYPE_CHECKING:  # annotations only (`bpm_jax._typing`)
     from ._profile import ClearanceProfile
@@ -101,8 +102,6 @@ def check_steady_options(clearance_profile=None, kinematics="angles", what="a st
                          "interest (ClearanceProfile.at) instead")
     if isinstance(kinematics, str) and kinematics == "angles":
         return
-    from .kinematics import Angles, as_kinematics
-
     if not isinstance(as_kinematics(kinematics), Angles):
         raise ValueError(f"{what} is computed in the lateral model that both kinematics share (the exact one "
                          "differs from it only at third order in the BHA's angles): use kinematics='angles'")
