@@ -152,7 +152,9 @@ def test_step_map_linearisation_agrees_with_linear_stability():
     p = bpm.Params(segments=(1.0, 0.8, 1.2), eta_pi=0.25, epsilon=0.1, walk=w, flip=10 * DEG, weight=2e-3,
                    clearance=(0.0, 0.0))
     ls = bpm.linear_stability(p, "ideal", n_roots=4).roots
-    s25, s50 = step_map_roots(p, 25, n_roots=4), step_map_roots(p, 50, n_roots=4)
+    # two more step-map roots than compared: the 4th root's conjugate ties with it in
+    # real part, and which of the pair a truncation keeps depends on LAPACK's order
+    s25, s50 = step_map_roots(p, 25, n_roots=6), step_map_roots(p, 50, n_roots=6)
     for r in ls[:4]:
         e25, e50 = np.min(np.abs(s25 - r)), np.min(np.abs(s50 - r))
         assert e50 < 5e-5 * max(abs(r), 1.0) and (e25 > 6 * e50 or e25 < 1e-9)  # third order
@@ -162,7 +164,7 @@ def test_step_map_linearisation_agrees_with_linear_stability():
     F = (3e-2, 0.0)
     r = bpm.linear_stability(q, "steady", F, n_roots=5)
     assert r.active.tolist() == [True, True]  # stabilizer on the wall, tilt on its limit
-    s25, s50 = step_map_roots(q, 25, F, n_roots=5), step_map_roots(q, 50, F, n_roots=5)
+    s25, s50 = step_map_roots(q, 25, F, n_roots=7), step_map_roots(q, 50, F, n_roots=7)
     for root in r.roots[:5]:
         e25, e50 = np.min(np.abs(s25 - root)), np.min(np.abs(s50 - root))
         assert e50 < 1e-4 * max(abs(root), 1.0) and (e25 > 6 * e50 or e25 < 1e-9)
