@@ -415,11 +415,7 @@ def linear_stability(params: Params, contact: Contact = "ideal", rss: RssLike | 
     the contact tangent from the NCP's JVP (and the bit gauge when the steady tilt
     is saturated).
 
-    `kinematics`, `contact_smoothing`, `clearance_profile`: `simulate`'s options, for one
-    set of keywords across front ends. Both kinematics linearise to the same equations
-    about a straight hole (``"ideal"``, ``"free"``); ``"steady"`` linearises about
-    `steady_state`'s arc and, like it, refuses ``"exact"``. Smoothing and profiles raise
-    with the reason: the analysis is of the exact contact law with fixed walls.
+    `kinematics`, `contact_smoothing`, `clearance_profile`: as for `stability_boundary`.
     """
     _check_contact(contact, kinematics, contact_smoothing, clearance_profile)
     if method not in ("spectral", "grid"):
@@ -774,11 +770,7 @@ def critical_eta_pi(params: Params, contact: Contact = "ideal", rss: RssLike | N
     steady state of the constant force `rss` is recomputed at each ηΠ. Compiled
     once per BHA structure and option set: new values do not recompile.
 
-    `kinematics`, `contact_smoothing`, `clearance_profile`: `simulate`'s options, for one
-    set of keywords across front ends. Both kinematics linearise to the same equations
-    about a straight hole (``"ideal"``, ``"free"``); ``"steady"`` linearises about
-    `steady_state`'s arc and, like it, refuses ``"exact"``. Smoothing and profiles raise
-    with the reason: the analysis is of the exact contact law with fixed walls.
+    `kinematics`, `contact_smoothing`, `clearance_profile`: as for `stability_boundary`.
     """
     _check_contact(contact, kinematics, contact_smoothing, clearance_profile)
     if contact == "steady" and rss is None:
@@ -954,11 +946,7 @@ def onset_curve(params: Params, parameter: str, values: ArrayLike, *, contact: C
     leaf in `ONSET_PARAMETERS` works (a clearance value is applied to every
     non-ideal stabilizer). Walk and flip values are in radians.
 
-    `kinematics`, `contact_smoothing`, `clearance_profile`: `simulate`'s options, for one
-    set of keywords across front ends. Both kinematics linearise to the same equations
-    about a straight hole (``"ideal"``, ``"free"``); ``"steady"`` linearises about
-    `steady_state`'s arc and, like it, refuses ``"exact"``. Smoothing and profiles raise
-    with the reason: the analysis is of the exact contact law with fixed walls.
+    `kinematics`, `contact_smoothing`, `clearance_profile`: as for `stability_boundary`.
     """
     if parameter not in ONSET_PARAMETERS:
         raise ValueError(f"parameter must be one of {ONSET_PARAMETERS}, got {parameter!r}")
