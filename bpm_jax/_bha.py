@@ -118,20 +118,23 @@ def bha_statics(segments: Sequence[float], g: ArrayLike, rss_force: ArrayLike, r
     **Returns:** a `BhaResponse`.
     """
     xp = _xp(segments)
+    g = jnp.asarray(g)
+    # static segment tuples fold to NumPy constants, computed in float64 and cast to
+    # the data's dtype (a float32 rollout stays float32 when x64 is on)
+    K = (lambda a: jnp.asarray(a, dtype=g.dtype)) if xp is np else (lambda a: a)
     seg = np.asarray(segments, dtype=float) if xp is np else jnp.asarray(segments)
     s = xp.cumsum(seg)
-    lam = s[-1]
+    lam = float(s[-1]) if xp is np else s[-1]
     si = s[:-1]
     m = len(si)
-    g = jnp.asarray(g)
-    S = jnp.einsum("k,kp->p", seg, g)
+    S = jnp.einsum("k,kp->p", K(seg), g)
     delta = rss_position
     f_rss = jnp.asarray(rss_force)
     q = jnp.asarray(distributed_load)
     fc = jnp.asarray(contact_force).reshape(m, 2)
 
     r_rss = prop_reaction(delta, lam)
-    r_c = prop_reaction(si, lam)  # (m,)
+    r_c = K(prop_reaction(si, lam))  # (m,)
     # Bit force F0 = u'''(0)/3 and moment m0 = u''(0)/3.
     bit_force = (
         S / lam**3
@@ -142,7 +145,7 @@ def bha_statics(segments: Sequence[float], g: ArrayLike, rss_force: ArrayLike, r
     bit_moment = (
         -S / lam**2
         + (delta - lam * r_rss) * f_rss
-        + jnp.einsum("j,jp->p", si - lam * r_c, fc)
+        + jnp.einsum("j,jp->p", K(si) - lam * r_c, fc)
         + (lam**2 / 8.0) * q
     )
     # Global force balance gives the ideal-stabilizer reaction.
@@ -150,15 +153,15 @@ def bha_statics(segments: Sequence[float], g: ArrayLike, rss_force: ArrayLike, r
     if m:
         # Σ_{k≤i} λ_k g_k  (i = 1..m)
         lower = xp.tril(xp.ones((m, len(seg))), k=0) * seg[None, :]
-        base = jnp.einsum("ik,kp->ip", lower, g)
-        shape = (si**3 - 3.0 * lam * si**2) / (2.0 * lam**3)
+        base = jnp.einsum("ik,kp->ip", K(lower), g)
+        shape = K((si**3 - 3.0 * lam * si**2) / (2.0 * lam**3))
         q_def = (
             base
             + shape[:, None] * S[None, :]
-            + green(si, delta, lam)[:, None] * f_rss[None, :]
-            + uniform_load_deflection(si, lam)[:, None] * q[None, :]
+            + green(K(si), delta, lam)[:, None] * f_rss[None, :]
+            + K(uniform_load_deflection(si, lam))[:, None] * q[None, :]
         )
-        C = contact_compliance(segments)
+        C = K(contact_compliance(segments))
         deflection = q_def + jnp.einsum("ij,jp->ip", C, fc)
     else:
         deflection = jnp.zeros((0, 2), dtype=S.dtype)

@@ -264,7 +264,7 @@ def init_exact_state(params: Params, steps_per_unit: int, initial_inclination: A
     axis. The frame starts as `initial_frame` of the hole tangent.
     """
     grid = _make_grid(params, steps_per_unit, ncp_sweeps, ncp_polish)
-    dtype = dtype or jnp.result_type(params.eta_pi, float)
+    dtype = dtype or params.dtype
     az = jnp.asarray(initial_azimuth, dtype=dtype)
     hole = _initial_tangent(_as_direction(initial_inclination, dtype), az)
     bit = hole if initial_bit_inclination is None else _initial_tangent(
@@ -364,14 +364,15 @@ def _exact_step_core(grid: Grid, high_side: bool, params: Params, model: _Model,
     axial_rates = [_safe_sqrt(1.0 - jnp.sum(k[2:] ** 2)) for k in ks]  # T·u at the stages
     stage_partials = []
     for i in (1, 2, 3):
-        axial = h * sum(rk.A[i, j] * axial_rates[j] for j in range(i + 1))
+        axial = h * sum(float(rk.A[i, j]) * axial_rates[j] for j in range(i + 1))
         stage_partials.append(ds[i][2:] @ frame[1:] + axial * frame[0])
     partial = jnp.stack(stage_partials)  # (3, 3) at c = c2, c3, 1
     step_integral = partial[-1]
     seg = np.asarray(params.segments)
     whole = rows[:, 2, :]
     lead = jnp.concatenate([step_integral[None, :], whole[:-1]], axis=0)
-    increments = jnp.concatenate([(lead - whole) / seg[:, None], step_integral[None, :]], axis=0)
+    increments = jnp.concatenate([(lead - whole) / jnp.asarray(seg[:, None], whole.dtype), step_integral[None, :]],
+                                 axis=0)
     sums, comp = _kahan_add(jnp.concatenate([chords, position[None, :]], axis=0), compensation, increments)
     bit_new = _lift(frame, theta + d_end[:2])
 

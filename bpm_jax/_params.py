@@ -269,12 +269,20 @@ class Params:
         """Scaled BHA length ``λ = Σ λ_(k)``."""
         return float(sum(self.segments))
 
+    @property
+    def dtype(self):
+        """The float dtype the simulator computes in for these parameters: JAX's
+        promotion of every leaf's dtype (float32 leaves give a float32 rollout, also
+        with x64 enabled; one float64 leaf makes it float64)."""
+        leaves = [getattr(self, k) for k in _LEAF_NAMES]
+        return jnp.result_type(*[v for v in leaves if v is not None and not isinstance(v, tuple)], float)
+
     def clearances(self) -> jax.Array:
         """Clearance per non-ideal stabilizer, shape ``(n - 1,)``."""
         m = self.n_nonideal
         c = jnp.asarray(self.clearance)
         if m == 0:
-            return jnp.zeros((0,), dtype=jnp.result_type(float))
+            return jnp.zeros((0,), dtype=self.dtype)
         return jnp.broadcast_to(c, (m,))
 
     @property

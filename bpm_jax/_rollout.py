@@ -117,7 +117,7 @@ def simulate(
         raise ValueError(f"params must be a bpm_jax.Params, got {type(params).__name__}")
     grid = make_grid(params.segments, steps_per_unit, ncp_sweeps, ncp_polish, params.has_tilt_limit)
     N = _n_steps(length, grid.steps_per_unit)
-    dtype = jnp.result_type(params.eta_pi, params.rss_position, float)
+    dtype = params.dtype
     start = kin.prepare(rss, initial_inclination, initial_bit_inclination, initial_azimuth, dtype)
     chunk = _chunk_size(checkpoint, N)
     _check_walls(params, clearance_profile, contact_smoothing)

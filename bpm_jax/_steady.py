@@ -87,7 +87,7 @@ def steady_state(params: Params, rss_force: ArrayLike, inclination: ArrayLike = 
     """
     check_steady_options(clearance_profile, kinematics)
     check_smoothing(contact_smoothing)
-    dtype = jnp.result_type(params.eta_pi, float)
+    dtype = params.dtype
     f = jnp.asarray(rss_force, dtype=dtype)
     mu = None if contact_smoothing is None else jnp.asarray(contact_smoothing, dtype)
     return _steady_jit(params, f, jnp.asarray(inclination, dtype), int(iterations), int(ncp_sweeps), int(ncp_polish),

@@ -199,7 +199,7 @@ def init_state(params: Params, steps_per_unit: int, initial_inclination: ArrayLi
     if gauge is None:
         gauge = params.has_tilt_limit
     grid = make_grid(params.segments, steps_per_unit, ncp_sweeps, ncp_polish, gauge)
-    dtype = dtype or jnp.result_type(params.eta_pi, float)
+    dtype = dtype or params.dtype
     hole = _as_direction(initial_inclination, dtype)
     bit = hole if initial_bit_inclination is None else _as_direction(initial_bit_inclination, dtype)
     n = params.n_stabilizers
@@ -249,7 +249,7 @@ def _evaluate(params: Params, x, fc, gravity, chords0, lead_trail, rss):
     theta = x[:2]
     y = x[2:]
     lead = jnp.concatenate([y[None, :], lead_trail[:-1]], axis=0)
-    chords = chords0 + (lead - lead_trail) / seg[:, None]
+    chords = chords0 + (lead - lead_trail) / jnp.asarray(seg[:, None], chords0.dtype)
     g = chords - theta[None, :]
     load = -params.weight * gravity
     resp = bha_statics(params.segments, g, rss, params.rss_position, load, fc[:m])
@@ -302,6 +302,9 @@ def _model(params: Params, grid: Grid, dtype, smoothing=None, profile=None) -> _
         smoothing = jnp.asarray(smoothing, dtype=dtype)
         wall = wall.smoothed(smoothing)
     gauge = gauge_radius(params.tilt_limit, dtype) if grid.gauge else jnp.zeros((), dtype)
+    if profile is not None:  # evaluated in the rollout's dtype
+        profile = jax.tree_util.tree_map(
+            lambda v: v.astype(dtype) if jnp.issubdtype(jnp.result_type(v), jnp.floating) else v, profile)
     return _Model(A, B, a_sigma, Q, q_sigma, Minv, QMinv, C_static, C_stage, wall, gauge, smoothing, profile)
 
 
@@ -334,7 +337,7 @@ def _walls(grid: Grid, model: _Model, xi) -> Wall:
         return model.wall
     dtype = model.gauge.dtype
     pos = np.cumsum(grid.segments)[:-1]
-    axes, angle = stabilizer_clearances(model.profile, xi, pos.astype(dtype))
+    axes, angle = stabilizer_clearances(model.profile, xi, jnp.asarray(pos, dtype))
     wall = Ellipse(axes.astype(dtype), angle.astype(dtype))
     if grid.gauge:
         wall = wall.append(model.gauge)
@@ -471,18 +474,18 @@ def _lateral_stages(grid: Grid, params: Params, model: _Model, theta, chords0, c
     F = F1
     for i in (1, 2, 3):
         trail = rows[:, i - 1, :]
-        walls = _walls(grid, model, xi0 + rk.C[i] * h)
-        w = h * sum(rk.A[i, j] * ks[j] for j in range(i))
+        walls = _walls(grid, model, xi0 + float(rk.C[i]) * h)
+        w = h * sum(float(rk.A[i, j]) * ks[j] for j in range(i))
         # predict the gravity direction with an Euler step of y, then correct once
-        y_pred = rk.C[i] * h * k1[2:]
-        g = gravity(chords0[0] + (y_pred - trail[0]) / seg[0])
+        y_pred = float(rk.C[i]) * h * k1[2:]
+        g = gravity(chords0[0] + (y_pred - trail[0]) / float(seg[0]))
         for _ in range(2):
             e, q0 = offsets(trail, g)
             rhs = w + hg * (Ax1 + e)
             qh = q1 - q01 + q0 + jnp.einsum("iak,k->ia", model.QMinv, rhs)
             F = _solve_walls(qh, model.C_stage, walls, F, grid.ncp_sweeps, grid.ncp_polish)
             d = mv(model.Minv, rhs + hg * force_rates(F))
-            g = gravity(chords0[0] + (d[2:] - trail[0]) / seg[0])
+            g = gravity(chords0[0] + (d[2:] - trail[0]) / float(seg[0]))
         res = jnp.maximum(res, _residual_walls(qh, model.C_stage, walls, F))
         ks.append(e + Ax1 + mv(model.A, d) + force_rates(F))
         ds.append(d)
@@ -499,7 +502,7 @@ def _step_core(grid: Grid, params: Params, model: _Model, bit_direction, chords0
     seg = np.asarray(params.segments)
     whole = rows[:, 2, :]
     lead = jnp.concatenate([y_end[None, :], whole[:-1]], axis=0)
-    increments = jnp.concatenate([d_end[None, :2], (lead - whole) / seg[:, None]], axis=0)
+    increments = jnp.concatenate([d_end[None, :2], (lead - whole) / jnp.asarray(seg[:, None], whole.dtype)], axis=0)
     sums, comp = _kahan_add(jnp.concatenate([bit_direction[None, :], chords0], axis=0),
                             compensation, increments)
     return sums[0], sums[1:], F, comp, partial, out

@@ -344,11 +344,16 @@ def sweep(
     - `blowup`: bit tilt |ψ| in radians counted as blow-up (default 1).
     - `rate_tol`: |growth rate| below which an oscillation counts as bounded.
 
-    **Returns:** a `SweepResult` of NumPy arrays. The input is validated before any
+    **Returns:** a `SweepResult` of NumPy arrays, computed in the dtype of the `Params`
+    leaves as in `simulate` (float32 leaves give a float32 sweep, also with x64 on;
+    for a list, the first `Params`'). The input is validated before any
     compilation; parameters are swept as values, so one compiled chunk serves every
     chunk (the last one is padded).
     """
     kin = as_kinematics(kinematics, rss_frame)
+    # the cases run in the dtype of the Params' leaves, as `simulate` does
+    first = params if isinstance(params, Params) else (params[0] if isinstance(params, Sequence) and params else None)
+    dtype = first.dtype if isinstance(first, Params) else jnp.result_type(float)
     segments, vals, shape = _cases(params, grid)
     m = len(segments) - 1
     flat, B = _flat(vals, shape, m)
@@ -368,7 +373,6 @@ def sweep(
             raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
     if isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
         raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
-    dtype = jnp.result_type(float)
     start = kin.prepare(rss, initial_inclination, initial_bit_inclination, initial_azimuth, dtype)
     observer = StabilityMetrics(w, float(blowup))
     forces = per_step_forces(rss, N, g.h, dtype)
