@@ -45,13 +45,25 @@ def test_cli_help_and_demo(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("name", sorted(p.name for p in (ROOT / "notebooks").glob("*.ipynb")))
-def test_notebooks_run_top_to_bottom(name):
+def test_notebooks_run_top_to_bottom(name, monkeypatch):
     # one test per notebook, so pytest-xdist spreads them over the workers
+    import warnings
+
     import nbformat
     from nbclient import NotebookClient
+    from nbformat.warnings import MissingIDFieldWarning
 
+    # the kernel inherits this environment: each notebook runs its reduced sizes, and its
+    # closing "Checks" cell asserts the notebook's claims (an assert that fails is an error output)
+    monkeypatch.setenv("BPM_JAX_NOTEBOOK_QUICK", "1")
     path = ROOT / "notebooks" / name
-    nb = nbformat.read(path, as_version=4)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MissingIDFieldWarning)  # stored normalised (every cell has an id)
+        nb = nbformat.read(path, as_version=4)
     NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}).execute()
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]
     assert not errors, path.name
+    last = nb.cells[-1]
+    assert last.cell_type == "code" and "assert" in last.source, f"{path.name} should end with its checks"
+    printed = "".join(o.get("text", "") for o in last.get("outputs", []) if o.output_type == "stream")
+    assert "all checks passed" in printed, path.name
