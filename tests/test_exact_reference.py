@@ -254,8 +254,8 @@ def test_position_convergence_with_rss_force():
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "README 'Exact 3D kinematics' claims third-order self-convergence of the position; against "
-    "the reference (and in self-convergence) a run with an RSS force converges at second order"))
+    "known limitation (README 'Exact 3D kinematics'): with an RSS force the position converges at "
+    "second order against the reference and in self-convergence; third order is the target"))
 def test_position_convergence_with_rss_force_is_third_order():
     errs, self_diffs = _convergence("inclined_azimuth")
     assert _orders(errs).min() >= 2.5 and _orders(self_diffs).min() >= 2.5
