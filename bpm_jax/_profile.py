@@ -250,17 +250,22 @@ class ClearanceProfile:
         """
         xi = _float(xi)
         k, w = self._weights(xi)
-        vals = jnp.stack([self.major, self.minor, self.angle], axis=-1)  # (K, C, 3)
+        k1 = jnp.minimum(k + 1, self.num_samples - 1)
         if column is None:
-            lo, up = vals[k], vals[jnp.minimum(k + 1, self.num_samples - 1)]
-            w = w[..., None, None]
+            rows = (k,), (k1,)
+            w = w[..., None]
         else:
             col = jnp.asarray(column) if self.num_columns > 1 else jnp.zeros((), jnp.int32)
             col = jnp.broadcast_to(col, jnp.shape(k))
-            lo, up = vals[k, col], vals[jnp.minimum(k + 1, self.num_samples - 1), col]
-            w = w[..., None]
-        v = lo + w * (up - lo)
-        return v[..., :2], v[..., 2]
+            rows = (k, col), (k1, col)
+
+        # each field gathered on its own: no copy of the whole profile per evaluation
+        # (a rollout evaluates it at every stage, inside the stage loop)
+        def interp(a):
+            lo, up = a[rows[0]], a[rows[1]]
+            return lo + w * (up - lo)
+
+        return jnp.stack([interp(self.major), interp(self.minor)], axis=-1), interp(self.angle)
 
 
 register_validated_pytree(ClearanceProfile, ("major", "minor", "angle", "origin", "spacing"), ("kind",))

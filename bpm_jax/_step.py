@@ -13,7 +13,8 @@ ring buffer) and the RSS force, ``σ = sin⟨Θ⟩_(1)`` the gravity factor, and
 implicitly and exactly: eliminating ``x`` leaves a contact problem with the
 compliance ``C + hγ Q (I − hγA)⁻¹ B`` (the bit then acts as a spring at the
 bit), solved by the same NCP solver. Gravity enters through ``σ``, predicted and
-corrected once per stage (its coupling is weak, ∝ h w̃/ηΠ).
+corrected once per stage (its coupling is weak, ∝ h w̃/ηΠ). The stages and their
+gravity passes are one loop (`lax.scan`), so the solver is compiled once per step.
 
 **Bit-tilt saturation** (``Params.tilt_limit = ψ*``, beyond the seed's model D).
 Model D lets the tilt ψ = θ0 − Θ0 = R(ϖ) F0/ηΠ grow with the bit force without
@@ -450,45 +451,66 @@ def _lateral_stages(grid: Grid, params: Params, model: _Model, theta, chords0, c
     def force_rates(fc):
         return jnp.einsum("kjb,jb->k", model.B, fc)
 
-    # -- stage 1 (explicit): the state at ξ_n -------------------------------------------
+    # The four stages, and each stage's two gravity passes, are one loop (not
+    # unrolled): the contact solver appears once in the compiled step instead of seven
+    # times, which was most of its compile time. Stages are solved for the increments
+    # d = x − x1 (small numbers, so float32 keeps their digits), f(x1 + d) = e + A x1 +
+    # A d + B F. Stage 1 is explicit: the same stage with γ = 0 (d = 0, the static
+    # compliance); its second gravity pass repeats the first from the converged force.
     x1 = jnp.concatenate([theta, z2])
-    g1 = gravity(chords0[0])
-    e1, q01 = offsets(zero_c, g1)
-    q1 = jnp.einsum("iak,k->ia", model.Q, x1) + q01
-    walls = _walls(grid, model, xi0)
-    F1 = _solve_walls(q1, model.C_static, walls, contact_force, grid.ncp_sweeps, grid.ncp_polish)
-    res = _residual_walls(q1, model.C_static, walls, F1)
-    k1 = e1 + mv(model.A, x1) + force_rates(F1)
+    Ax1 = mv(model.A, x1)
+    Qx1 = jnp.einsum("iak,k->ia", model.Q, x1)
+    a_rk = jnp.asarray(rk.A, dtype)
+    c_rk = jnp.asarray(rk.C, dtype)
+    seg0 = jnp.asarray(seg[0], dtype)
+    eye4 = jnp.eye(4, dtype=dtype)
+
+    def stage(carry, xs):
+        K, F, res = carry
+        i, trail, a_i, c_i, walls = xs
+        walls = model.wall if walls is None else walls
+        explicit = i == 0
+        C = jnp.where(explicit, model.C_static, model.C_stage)
+        Minv = jnp.where(explicit, eye4, model.Minv)
+        QMinv = jnp.where(explicit, model.Q, model.QMinv)
+        hg_i = jnp.where(explicit, 0.0, hg).astype(dtype)
+        w = h * (a_i @ K)  # rows j ≥ i of K are still zero
+        # predict the gravity direction with an Euler step of y, then correct once
+        y_pred = c_i * h * K[0, 2:]
+        g = gravity(chords0[0] + (y_pred - trail[0]) / seg0)
+
+        def gravity_pass(carry, _):
+            F, g, _, _, _, _ = carry
+            e, q0 = offsets(trail, g)
+            rhs = w + hg_i * (Ax1 + e)
+            qh = Qx1 + q0 + jnp.einsum("iak,k->ia", QMinv, rhs)
+            F = _solve_walls(qh, C, walls, F, grid.ncp_sweeps, grid.ncp_polish)
+            d = mv(Minv, rhs + hg_i * force_rates(F))
+            g_new = gravity(chords0[0] + (d[2:] - trail[0]) / seg0)
+            return (F, g_new, g, e, qh, d), None
+
+        init = (F, g, g, zx, jnp.zeros_like(Qx1), zx)
+        (F, _, g, e, qh, d), _ = jax.lax.scan(gravity_pass, init, None, length=2)
+        res = jnp.maximum(res, _residual_walls(qh, C, walls, F))
+        K = K.at[i].set(e + Ax1 + mv(model.A, d) + force_rates(F))
+        return (K, F, res), (d, F, g)
+
+    trails = jnp.concatenate([zero_c[None], jnp.moveaxis(rows, 1, 0)], axis=0)  # (4, n, 2)
+    # the walls at the four stage depths, evaluated before the loop (a profile is looked
+    # up once per stage, outside it)
+    walls = jax.vmap(lambda xi: _walls(grid, model, xi))(xi0 + c_rk * h) if model.profile is not None else None
+    xs = (jnp.arange(4), trails, a_rk, c_rk, walls)
+    init = (jnp.zeros((4, 4), dtype), contact_force, jnp.zeros((), dtype))
+    (K, F, res), (D, Fs, gs) = jax.lax.scan(stage, init, xs)
+    F1, g1 = Fs[0], gs[0]
     # full statics at the grid point, for the outputs only (dropped by XLA when unused)
     _, resp1, Theta0, _, _ = _evaluate(params, x1, F1, g1, chords0, zero_c, rss)
     m = params.n_nonideal
     gauge = -F1[m] if grid.gauge else z2
     out = StepOutput(Theta0, theta, chords0, F1[:m], resp1.deflection, resp1.bit_force,
                      resp1.bit_moment, resp1.ideal_force, res, gauge)
-
-    # Stages are solved for the increments d = x − x1 (small numbers, so float32 keeps
-    # their digits); f(x1 + d) = f1 + A d + B F with f1 = e + A x1.
-    Ax1 = mv(model.A, x1)
-    ks = [k1]
-    ds = [jnp.zeros_like(x1)]
-    F = F1
-    for i in (1, 2, 3):
-        trail = rows[:, i - 1, :]
-        walls = _walls(grid, model, xi0 + float(rk.C[i]) * h)
-        w = h * sum(float(rk.A[i, j]) * ks[j] for j in range(i))
-        # predict the gravity direction with an Euler step of y, then correct once
-        y_pred = float(rk.C[i]) * h * k1[2:]
-        g = gravity(chords0[0] + (y_pred - trail[0]) / float(seg[0]))
-        for _ in range(2):
-            e, q0 = offsets(trail, g)
-            rhs = w + hg * (Ax1 + e)
-            qh = q1 - q01 + q0 + jnp.einsum("iak,k->ia", model.QMinv, rhs)
-            F = _solve_walls(qh, model.C_stage, walls, F, grid.ncp_sweeps, grid.ncp_polish)
-            d = mv(model.Minv, rhs + hg * force_rates(F))
-            g = gravity(chords0[0] + (d[2:] - trail[0]) / float(seg[0]))
-        res = jnp.maximum(res, _residual_walls(qh, model.C_stage, walls, F))
-        ks.append(e + Ax1 + mv(model.A, d) + force_rates(F))
-        ds.append(d)
+    ds = [D[0], D[1], D[2], D[3]]
+    ks = [K[0], K[1], K[2], K[3]]
     return ds, ks, F, res, out._replace(ncp_residual=res)
 
 
