@@ -37,6 +37,40 @@ def _release_compiled_code():
     jax.clear_caches()
 
 
+# Opt-in profile of where the suite's time goes: BPM_TEST_COMPILE_REPORT=DIR writes, per
+# process, each test's number of XLA compiles and seconds spent tracing/lowering and
+# compiling (JSON lines), e.g. to find the tests that dominate the wall time.
+_REPORT = os.environ.get("BPM_TEST_COMPILE_REPORT")
+if _REPORT:
+    import json
+    import time
+
+    import jax.monitoring
+
+    _now: dict = {}
+
+    def _listen(name, secs, **kwargs):
+        if _now:
+            key = name.rsplit("/", 1)[-1]
+            _now[key] = _now.get(key, 0.0) + secs
+            if key == "backend_compile_duration":
+                _now["compiles"] = _now.get("compiles", 0) + 1
+
+    jax.monitoring.register_event_duration_secs_listener(_listen)
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_call(item):
+        _now.clear()
+        _now["test"] = item.nodeid
+        t0 = time.perf_counter()
+        yield
+        _now["wall"] = time.perf_counter() - t0
+        os.makedirs(_REPORT, exist_ok=True)
+        with open(os.path.join(_REPORT, f"compiles-{os.getpid()}.jsonl"), "a") as f:
+            f.write(json.dumps(_now) + "\n")
+        _now.clear()
+
+
 def pytest_sessionfinish(session, exitstatus):
     # the controller (not an xdist worker) removes the cache it created
     if _OWN_CACHE and not hasattr(session.config, "workerinput"):
