@@ -6,6 +6,9 @@ decay above the onset and grow below it at the rate of the rightmost root, and
 finite differences of the onset.
 """
 
+import dataclasses
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -173,23 +176,30 @@ def test_step_map_linearisation_agrees_with_linear_stability():
         r.roots[0].real + 0.3
 
 
+@functools.partial(jax.jit, static_argnums=4)
+def _kicked_and_base(p, f, base, bits, steps):
+    """Rollouts of `bpm.step` from `base` with each of the bit directions `bits`
+    (vmapped: one compile for every call with the same shapes)."""
+
+    def run(bit):
+        def body(s, _):
+            s, out = bpm.step(s, f, p)
+            return s, (out.bit_direction, out.contact_force)
+
+        return jax.lax.scan(body, dataclasses.replace(base, bit_direction=bit), None, length=steps)[1]
+
+    return jax.vmap(run)(bits)
+
+
 def _grow(p, F, spu=50, length=80.0, kick=1e-5, after=25.0):
     """Rate of change of a small bit-direction kick about the steady state: rollouts
     of `bpm.step` from the steady state with and without the kick, the envelope of
     the plane-2 bit-direction difference (peak-to-trough swings, so the neutral
     rigid rotation drops out)."""
     base = steady_state_at_start(p, spu, F)
-    kicked = base.__class__(**{**base.__dict__, "bit_direction": base.bit_direction + jnp.array([kick, 0.0])})
-    f = jnp.asarray(F)
-
-    def run(s):
-        def body(s, _):
-            s, out = bpm.step(s, f, p)
-            return s, (out.bit_direction, out.contact_force)
-
-        return jax.lax.scan(body, s, None, length=int(length * spu))[1]
-
-    (bit_k, force), (bit_b, _) = jax.jit(lambda a, b: (run(a), run(b)))(kicked, base)
+    bits = jnp.stack([base.bit_direction + jnp.array([kick, 0.0]), base.bit_direction])
+    bit, force = _kicked_and_base(p, jnp.asarray(F), base, bits, int(length * spu))
+    (bit_k, bit_b), force = bit, force[0]
     y = np.asarray(bit_k[:, 0] - bit_b[:, 0])
     xi = np.arange(y.size) / spu
     sel = xi > after  # once the other modes (Re s < −0.2) have died out

@@ -16,32 +16,28 @@ def test_ci_runs_the_readme_test_command():
     assert "demo" in commands[0]
 
 
-def test_demo_writes_figures_and_csv(tmp_path):
-    from bpm_jax._demo import run_demo
+def test_cli_demo_writes_figures_and_csv(tmp_path, capsys):
+    # the README's main job through its command line, at the --quick sizes (one demo
+    # run for the suite: the figures, the CSVs and the command's report)
+    from bpm_jax.__main__ import main
 
-    paths = run_demo(tmp_path, steps_per_unit=20, length=4.0, map_shape=(3, 2), map_boundary_points=2)
-    names = sorted(p.name for p in paths)
-    assert names == ["clearance_effect.csv", "clearance_effect.png", "stability_map.csv", "stability_map.png",
-                     "step_response.csv", "step_response.png"]
+    assert main([]) == 2
+    assert main(["demo", "--out", str(tmp_path), "--steps-per-unit", "20", "--quick"]) == 0
+    assert "step_response.png" in capsys.readouterr().out
+    paths = sorted(tmp_path.iterdir())
+    assert [p.name for p in paths] == ["clearance_effect.csv", "clearance_effect.png", "stability_map.csv",
+                                       "stability_map.png", "step_response.csv", "step_response.png"]
     for p in paths:
         assert p.stat().st_size > 500
     with open(tmp_path / "step_response.csv") as fh:
         next(fh)
         rows = list(csv.DictReader(fh))
-    assert len(rows) == 3 * 81
+    assert len(rows) == 3 * 81  # three ηΠ values, ξ = 0..4 at h = 1/20
     assert {"eta_pi", "xi", "hole_inclination", "contact_force_2"} <= set(rows[0])
     with open(tmp_path / "stability_map.csv") as fh:
         comment = next(fh)
         rows = list(csv.DictReader(fh))
-    assert len(rows) == 6 and "ideal eta_pi*" in comment and {"growth_rate", "status"} <= set(rows[0])
-
-
-def test_cli_help_and_demo(tmp_path, capsys):
-    from bpm_jax.__main__ import main
-
-    assert main([]) == 2
-    assert main(["demo", "--out", str(tmp_path), "--steps-per-unit", "10", "--quick"]) == 0
-    assert "step_response.png" in capsys.readouterr().out
+    assert len(rows) == 4 * 3 and "ideal eta_pi*" in comment and {"growth_rate", "status"} <= set(rows[0])
 
 
 @pytest.mark.parametrize("name", sorted(p.name for p in (ROOT / "notebooks").glob("*.ipynb")))

@@ -214,8 +214,11 @@ def test_observers_of_the_one_rollout():
     L, spu, w = 6.0, 25, 2.0
     tr = bpm.simulate(p, STEP, L, spu)
     last = bpm.simulate(p, STEP, L, spu, observer=bpm.FinalState())
-    np.testing.assert_array_equal(np.asarray(last.hole_direction), np.asarray(tr.hole_direction)[-1])
-    np.testing.assert_array_equal(np.asarray(last.contact_force), np.asarray(tr.contact_force)[-1])
+    # (two programs of the same operations, which XLA may fuse differently: equal to rounding)
+    np.testing.assert_allclose(np.asarray(last.hole_direction), np.asarray(tr.hole_direction)[-1], rtol=1e-14,
+                               atol=1e-17)
+    np.testing.assert_allclose(np.asarray(last.contact_force), np.asarray(tr.contact_force)[-1], rtol=1e-14,
+                               atol=1e-17)
     m = bpm.simulate(p, STEP, L, spu, observer=bpm.StabilityMetrics(int(w * spu)))
     r = bpm.sweep([p], STEP, L, spu, window=w)
     for k in ("curvature", "growth_rate", "amplitude", "final_tilt", "max_contact_force", "ncp_residual_max"):
