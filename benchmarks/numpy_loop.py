@@ -2,7 +2,8 @@
 
 This is how a researcher would first write the simulator: build the step-invariant
 matrices once, then a Python ``for`` loop over grid steps, each doing the L-stable
-ESDIRK3(2)4L[2]SA stages (tableau imported from `bpm_jax._integrator`) with the
+ESDIRK3(2)4L[2]SA stages (its own tableau, typed from Kennedy & Carpenter (2003) and
+checked here against the order conditions and L-stability, not imported) with the
 implicit stages solved exactly (closed-form contact with the stage compliance), the
 drilled hole in a ring buffer of per-step partial integrals, and the gravity factor
 predicted and corrected once per stage. One non-ideal stabilizer (closed form); the
@@ -19,11 +20,31 @@ import math
 
 import numpy as np
 
-from bpm_jax._integrator import GAMMA
-from bpm_jax._integrator import A as RK_A
-from bpm_jax._integrator import C as RK_C
-
 from ._npmodel import Case, Statics, contact_single
+
+# ESDIRK3(2)4L[2]SA, Kennedy & Carpenter (2003): explicit first stage, diagonal γ,
+# stiffly accurate (b = the last row of A)
+GAMMA = 1767732205903 / 4055673282236
+RK_A = np.array([
+    [0.0, 0.0, 0.0, 0.0],
+    [GAMMA, GAMMA, 0.0, 0.0],
+    [2746238789719 / 10658868560708, -640167445237 / 6845629431997, GAMMA, 0.0],
+    [1471266399579 / 7840856788654, -4482444167858 / 7529755066697, 11266239266428 / 11593286722821, GAMMA],
+])
+RK_C = RK_A.sum(axis=1)
+
+
+def _check_tableau(A, c):
+    """Third order (b = last row), c4 = 1 and L-stable: R(z) → 0 as z → −∞."""
+    b = A[-1]
+    conditions = (b.sum() - 1, b @ c - 1 / 2, b @ c**2 - 1 / 3, b @ (A @ c) - 1 / 6, c[-1] - 1)
+    assert max(abs(x) for x in conditions) < 1e-12, conditions
+    z = -1e8
+    R = 1 + z * b @ np.linalg.solve(np.eye(4) - z * A, np.ones(4))
+    assert abs(R) < 1e-6, R
+
+
+_check_tableau(RK_A, RK_C)
 
 __all__ = ["simulate_numpy", "per_step_forces"]
 

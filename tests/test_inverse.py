@@ -106,7 +106,7 @@ def test_fit_params_recovers_truth_with_standard_errors():
         se.append(s)
     est, se = np.array(est), np.array(se)
     # Gauss–Newton errors match the Monte-Carlo spread (8 draws: the sample spread itself
-    # scatters by ~25%; 40 draws give ratios 0.96, 0.91, 0.95)
+    # scatters by ~25%; benchmarks/calibration.py runs 40 draws: ratios 1.05, 1.01, 1.06)
     ratio = np.std(est, axis=0, ddof=1) / se.mean(axis=0)
     assert np.all((0.4 < ratio) & (ratio < 2.0)), ratio
     z = (est - true) / se

@@ -30,13 +30,14 @@ SPU = 400
 INC0 = 0.3
 
 # (ηΠ, walk, flip, w̃, tolerance on Θ0/θ0/F_1 at steps_per_unit = 400).
-# Observed max abs differences (every 10th grid point, ξ > 0): 4.1e-8 / 3.6e-8
-# for the two ηΠ = 0.5 cases, 1.1e-6 for ηΠ = 0.2 (3rd-order convergence
-# verified separately: the error falls ~7.6x per halving of h).
+# Observed max abs differences (every 10th grid point, ξ > 0; run with -s to print
+# them): 4.1e-8 / 3.6e-8 for the two ηΠ = 0.5 cases, 9.5e-7 for ηΠ = 0.2 (3rd-order
+# convergence verified separately: the error falls ~7.6x per halving of h). The
+# README quotes these tolerances.
 CASES = [
-    pytest.param(0.5, 0.0, 0.0, 0.0, 2e-7, id="etapi0.5-planes-identical"),
-    pytest.param(0.5, 0.2, -0.1, 2.45e-3, 2e-7, id="etapi0.5-walk-flip-weight"),
-    pytest.param(0.2, 0.2, -0.1, 2.45e-3, 3e-6, id="etapi0.2-walk-flip-weight"),
+    pytest.param(0.5, 0.0, 0.0, 0.0, 1e-7, id="etapi0.5-planes-identical"),
+    pytest.param(0.5, 0.2, -0.1, 2.45e-3, 1e-7, id="etapi0.5-walk-flip-weight"),
+    pytest.param(0.2, 0.2, -0.1, 2.45e-3, 2e-6, id="etapi0.2-walk-flip-weight"),
 ]
 
 
