@@ -1,5 +1,6 @@
 """Count JAX traces and XLA compiles (test helper): "no recompilation" is checked as a
-behaviour, never as a timing."""
+behaviour, never as a timing. The seconds are recorded too, for the suite's opt-in
+compile report (tests/conftest.py), not for assertions."""
 
 from __future__ import annotations
 
@@ -7,33 +8,48 @@ import contextlib
 
 import jax.monitoring
 
-_EVENTS = ("/jax/core/compile/jaxpr_trace_duration", "/jax/core/compile/backend_compile_duration")
-_counters: list[dict] = []
+_TRACE = "/jax/core/compile/jaxpr_trace_duration"
+_LOWER = "/jax/core/compile/jaxpr_to_mlir_module_duration"
+_COMPILE = "/jax/core/compile/backend_compile_duration"
+_EVENTS = (_TRACE, _LOWER, _COMPILE)
+_counters: list[Counts] = []
 
 
 def _listener(name, duration, **kwargs):
     for c in _counters:
         if name in c:
             c[name] += 1
+            c.seconds[name] += duration
 
 
 jax.monitoring.register_event_duration_secs_listener(_listener)
 
 
 class Counts(dict):
+    """Events seen (by name), and `seconds` spent in each."""
+
+    def __init__(self):
+        super().__init__({e: 0 for e in _EVENTS})
+        self.seconds = {e: 0.0 for e in _EVENTS}
+
     @property
     def traces(self) -> int:
-        return self[_EVENTS[0]]
+        return self[_TRACE]
 
     @property
     def compiles(self) -> int:
-        return self[_EVENTS[1]]
+        return self[_COMPILE]
+
+    def report(self) -> dict:
+        """Compiles and seconds spent tracing, lowering and compiling."""
+        return dict(compiles=self.compiles, trace_s=self.seconds[_TRACE], lower_s=self.seconds[_LOWER],
+                    compile_s=self.seconds[_COMPILE])
 
 
 @contextlib.contextmanager
 def count_compiles():
     """``with count_compiles() as c: ...`` then ``c.traces``, ``c.compiles``."""
-    c = Counts({e: 0 for e in _EVENTS})
+    c = Counts()
     _counters.append(c)
     try:
         yield c

@@ -45,30 +45,17 @@ if _REPORT:
     import json
     import time
 
-    import jax.monitoring
-
-    _now: dict = {}
-
-    def _listen(name, secs, **kwargs):
-        if _now:
-            key = name.rsplit("/", 1)[-1]
-            _now[key] = _now.get(key, 0.0) + secs
-            if key == "backend_compile_duration":
-                _now["compiles"] = _now.get("compiles", 0) + 1
-
-    jax.monitoring.register_event_duration_secs_listener(_listen)
+    from compile_count import count_compiles
 
     @pytest.hookimpl(hookwrapper=True)
     def pytest_runtest_call(item):
-        _now.clear()
-        _now["test"] = item.nodeid
         t0 = time.perf_counter()
-        yield
-        _now["wall"] = time.perf_counter() - t0
+        with count_compiles() as counts:
+            yield
+        row = dict(test=item.nodeid, wall=time.perf_counter() - t0, **counts.report())
         os.makedirs(_REPORT, exist_ok=True)
         with open(os.path.join(_REPORT, f"compiles-{os.getpid()}.jsonl"), "a") as f:
-            f.write(json.dumps(_now) + "\n")
-        _now.clear()
+            f.write(json.dumps(row) + "\n")
 
 
 def pytest_sessionfinish(session, exitstatus):
