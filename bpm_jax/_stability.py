@@ -30,14 +30,14 @@ cos(inclination) times the plane-2 chord perturbation). ``s = 0`` is always a ro
 decreases (stable just above it, unstable just below). `critical_eta_pi` finds it
 without a starting guess: the spectral abscissa (the largest real part of the
 non-zero eigenvalues of the pseudospectral generator, `generator_matrix`) is
-evaluated on a log-spaced ηΠ grid in one batched, jitted call; the largest interval
-where it changes sign from + (below) to − (above) is narrowed by two more batched
-rounds; Newton's method on ``det Δ(iω; ηΠ) = 0`` refines the crossing; and the
+evaluated on a log-spaced ηΠ grid in batched rounds of a jitted loop; the largest
+interval where it changes sign from + (below) to − (above) is narrowed by two more
+batched rounds of the same loop; Newton's method on ``det Δ(iω; ηΠ) = 0`` refines the crossing; and the
 result is accepted only if Newton converged, ηΠ* > 0, it lies in the bracket, the
 root pair is the rightmost one there (no other non-zero eigenvalue to its right)
 and it crosses the right way (``Re dS/dηΠ < 0``). Otherwise ηΠ* is NaN and
 `HopfPoint.status` says why. The derivative of ηΠ* is that of the implicit function
-(one Newton step at the root carries it), so ``grad`` and ``jacfwd`` give
+(`bpm_jax._implicit.implicit_root`), so ``grad`` and ``jacfwd`` give
 d ηΠ*/d(parameters).
 """
 
@@ -52,6 +52,7 @@ import numpy as np
 
 from ._bha import bha_statics, contact_compliance
 from ._bit import bit_rate, hole_direction
+from ._implicit import implicit_root
 from ._params import LEAF_NAMES, PER_STABILIZER, Params, _values
 from ._steady import check_steady_options, steady_state
 from ._step import _solve_walls, static_contact
@@ -565,24 +566,32 @@ def _abscissa_fn(params, contact, rss, inclination, segs, order):
     return lambda eta: _rightmost(_spectrum_at(const[0], contact, *const[1:], order, eta))
 
 
-def _hopf_residual(params, contact, rss, inclination, segs, isotropic=False):
-    """``F(ηΠ, ω) = (Re, Im) det Δ(iω; ηΠ)`` (the steady state is recomputed at each ηΠ).
+def _hopf_values(theta, contact, x):
+    """At ``x = (ηΠ, ω)`` (the steady state recomputed at ηΠ): ``det Δ(iω)`` and the
+    determinant of its forward-whirl block ``D₊(iω) = det e₊ᴴ Δ e₊``, each as
+    (Re, Im); the whirl coupling of Δ (`_whirl_coupling`); and the law matrix.
 
-    For an isotropic BHA (`isotropic`, traced) ``det Δ = D₊ D₋`` with the backward
-    whirl ``D₋(s) = conj D₊(s̄)``, and without walk or flip D₊ has real coefficients,
-    so every crossing is a double root of det Δ (a singular Newton system and an
-    ill-posed implicit derivative). There the forward-whirl block
-    ``D₊(iω) = det e₊ᴴ Δ e₊`` is used: each crossing pair is a simple root of it,
-    at ω > 0 (forward whirl) or ω < 0 (backward)."""
+    For an isotropic BHA ``det Δ = D₊ D₋`` with the backward whirl
+    ``D₋(s) = conj D₊(s̄)``, and without walk or flip D₊ has real coefficients, so
+    every crossing is a double root of det Δ (a singular Newton system and an
+    ill-posed implicit derivative). There the forward-whirl block is used: each
+    crossing pair is a simple root of it, at ω > 0 (forward whirl) or ω < 0
+    (backward)."""
+    params, rss, inclination, segs = theta
     segv = params.segments if segs is None else segs
+    law = _law_at(params, contact, rss, inclination, segs, x[0])
+    D = _delta(law, segv, 1j * x[1])
+    E = jnp.asarray(_E_PLUS, D.dtype)
+    full, plus = jnp.linalg.det(D), jnp.linalg.det(E.conj().T @ D @ E)
+    return jnp.stack([full.real, full.imag]), jnp.stack([plus.real, plus.imag]), _whirl_coupling(D), law
 
-    def F(x):
-        D = _delta(_law_at(params, contact, rss, inclination, segs, x[0]), segv, 1j * x[1])
-        E = jnp.asarray(_E_PLUS, D.dtype)
-        d = jnp.where(isotropic, jnp.linalg.det(E.conj().T @ D @ E), jnp.linalg.det(D))
-        return jnp.stack([d.real, d.imag])
 
-    return F
+def _hopf_residual(contact, theta_iso, x):
+    """``F(ηΠ, ω)``: (Re, Im) of ``det Δ(iω; ηΠ)``, or of ``D₊`` where the BHA is
+    isotropic (`_hopf_values`); ``theta_iso = ((params, rss, inclination, segs), isotropic)``."""
+    theta, isotropic = theta_iso
+    full, plus, _, _ = _hopf_values(theta, contact, x)
+    return jnp.where(isotropic, plus, full)
 
 
 def _crossing_index(a, loses):
@@ -593,25 +602,6 @@ def _crossing_index(a, loses):
     mask = jnp.where(loses, pos[:-1] & ~pos[1:] & ~jnp.isnan(a[1:]), ~pos[:-1] & pos[1:] & ~jnp.isnan(a[:-1]))
     j = mask.shape[0] - 1 - jnp.argmax(mask[::-1])
     return jnp.any(mask), j
-
-
-def _narrow(absc, br, loses, rounds, k):
-    """`rounds` batched rounds of `k` interior abscissa samples, each keeping the
-    largest sub-interval with the same kind of sign change."""
-
-    def one(_, br):
-        lo, hi, a_lo, a_hi, w_lo, w_hi = br
-        t = jnp.arange(1, k + 1, dtype=lo.dtype) / (k + 1)
-        x = lo * (hi / lo) ** t
-        a, w = jax.vmap(absc)(x)
-        xs = jnp.concatenate([lo[None], x, hi[None]])
-        As = jnp.concatenate([a_lo[None], a, a_hi[None]])
-        Ws = jnp.concatenate([w_lo[None], w, w_hi[None]])
-        ok, j = _crossing_index(As, loses)
-        new = (xs[j], xs[j + 1], As[j], As[j + 1], Ws[j], Ws[j + 1])
-        return tuple(jnp.where(ok, n, o) for n, o in zip(new, br))
-
-    return jax.lax.fori_loop(0, rounds, one, br)
 
 
 def _bracket_start(br):
@@ -627,47 +617,54 @@ def _solve_crossing(params, contact, rss, inclination, segs, x0, bracket, loses,
     an isotropic BHA a pair is a root of the forward-whirl function at +ω or −ω),
     then the checks that make the root an onset (or, with ``loses=False``, a
     crossing that regains stability); returns a `HopfPoint` for the first start
-    that passes them. Everything but the final, differentiable Newton step runs on
-    constants, so derivatives are those of the implicit function."""
-    const = jax.tree_util.tree_map(jax.lax.stop_gradient, (params, rss, inclination, segs))
+    that passes them. `bracket` = (lo, hi) of the scan, NaN for none.
+
+    Everything runs on constants, with one trace of the residual: each Newton
+    iteration's linearisation also gives the law matrix whose generator spectrum
+    makes the checks, and `implicit_root` gives the root its derivative."""
+    theta = (params, rss, inclination, segs)
+    const = jax.tree_util.tree_map(jax.lax.stop_gradient, theta)
     x0 = jax.lax.stop_gradient(x0)
     segv = params.segments if segs is None else const[3]
-    D0 = _delta(_law_at(const[0], contact, const[1], const[2], const[3], x0[0]), segv, 1j * x0[1])
-    isotropic = _whirl_coupling(D0) <= 1e-10
-    F = _hopf_residual(const[0], contact, *const[1:], isotropic=isotropic)
     dt = x0.dtype
     tol = 0.1 * jnp.sqrt(jnp.finfo(dt).eps)
+    n = params.n_stabilizers
 
-    def value_and_jacobian(x):
-        y = F(x)
-        return y, y
+    def values(x):
+        full, plus, coupling, law = _hopf_values(const, contact, x)
+        return (full, plus), (full, plus, coupling, law)
 
-    def body(_, c):
-        x = c[0]
-        J, y = jax.jacfwd(value_and_jacobian, has_aux=True)(x)
+    def body(k, c):
+        x, iso = c[0], c[4]
+        (Jf, Jp), (yf, yp, coupling, law) = jax.jacfwd(values, has_aux=True)(x)
+        # isotropic (whirl blocks decoupled) or not: decided once, at the start
+        iso = jnp.where(k == 0, coupling <= 1e-10, iso)
+        J, y = jnp.where(iso, Jp, Jf), jnp.where(iso, yp, yf)
         step = jnp.linalg.solve(J, y)
         ok = jnp.all(jnp.isfinite(step))
-        return jnp.where(ok, x - step, x), jnp.where(ok, step, jnp.inf), J, y
+        return jnp.where(ok, x - step, x), jnp.where(ok, step, jnp.inf), J, y, iso, law
 
     def attempt(start):
-        # J and F(x) come from the last iteration (at the iterate before the last,
-        # tiny, step): one trace of the linearisation serves the loop and the checks
-        init = (start, jnp.full((2,), jnp.inf, dt), jnp.eye(2, dtype=dt), jnp.zeros((2,), dt))
-        x, step, J, y = jax.lax.fori_loop(0, iterations, body, init)
+        # J, F(x) and the law come from the last iteration (at the iterate before the
+        # last, tiny, step): one trace of the linearisation serves the loop and the checks
+        init = (start, jnp.full((2,), jnp.inf, dt), jnp.eye(2, dtype=dt), jnp.zeros((2,), dt),
+                jnp.zeros((), bool), jnp.zeros((4, 2 * n + 2), dt))
+        x, step, J, y, iso, law = jax.lax.fori_loop(0, iterations, body, init)
         converged = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.abs(step) <= tol * (1 + jnp.abs(x)))
         eta, om = x[0], jnp.abs(x[1])
         # the generator's spectrum at ηΠ*: the pair must be there, on the axis, with
         # nothing to its right
-        ev = _spectrum_at(const[0], contact, const[1], const[2], const[3], order, jnp.where(eta > 0, eta, 1.0))
+        law = jnp.where(jnp.all(jnp.isfinite(law)), law, 0.0)
+        ev = jnp.linalg.eigvals(_generator(law, segv, order))
         scale = 1 + om
         d_pair = jnp.minimum(jnp.abs(ev - 1j * om), jnp.abs(ev + 1j * om))
         resolved = jnp.min(d_pair) <= 1e4 * jnp.sqrt(jnp.finfo(dt).eps) * scale
         others = jnp.where((d_pair > 1e4 * jnp.sqrt(jnp.finfo(dt).eps) * scale) & (jnp.abs(ev) > 1e-5), ev.real,
                            -jnp.inf)
         rightmost = resolved & (jnp.max(others) <= 1e2 * jnp.sqrt(jnp.finfo(dt).eps) * scale)
-        if bracket is not None:
-            lo, hi = bracket
-            rightmost &= (eta >= lo - (hi - lo)) & (eta <= hi + (hi - lo))
+        lo, hi = bracket
+        inside = (eta >= lo - (hi - lo)) & (eta <= hi + (hi - lo))
+        rightmost &= jnp.isnan(lo) | inside
         # the direction of the crossing: ds/dηΠ = −i ∂D/∂ηΠ / (∂D/∂ω)
         dD_eta = J[0, 0] + 1j * J[1, 0]
         dD_om = J[0, 1] + 1j * J[1, 1]
@@ -675,56 +672,109 @@ def _solve_crossing(params, contact, rss, inclination, segs, x0, bracket, loses,
         direction = jnp.where(loses, ds < 0, ds > 0)
         status = jnp.where(~converged, 2, jnp.where(eta <= 0, 5, jnp.where(~rightmost, 3,
                                                                            jnp.where(~direction, 4, 0))))
-        return x, J, jnp.max(jnp.abs(y)), status
+        return x, J, jnp.max(jnp.abs(y)), status, iso
 
-    xs, Js, res, status = jax.vmap(attempt)(jnp.stack([x0, x0 * jnp.asarray([1.0, -1.0], dt)]))
+    xs, Js, res, status, isos = jax.vmap(attempt)(jnp.stack([x0, x0 * jnp.asarray([1.0, -1.0], dt)]))
     k = jnp.where(status[0] == 0, 0, jnp.where(status[1] == 0, 1, 0))
-    x, J, res, status = xs[k], Js[k], res[k], status[k]
+    x, J, res, status, iso = xs[k], Js[k], res[k], status[k], isos[k]
     valid = status == 0
-    # implicit-function derivative: one Newton step at the root with live inputs
+    # the implicit function's derivative at the root (the live inputs enter only there)
     x = jnp.where(valid, x, jnp.asarray([1.0, 1.0], dt))
     J = jnp.where(valid, J, jnp.eye(2, dtype=dt))
-    Fl = _hopf_residual(params, contact, rss, inclination, segs, isotropic=isotropic)
-    x_out = x - jnp.linalg.solve(J, Fl(x))
+    x_out = implicit_root(functools.partial(_hopf_residual, contact), x, J, (theta, iso))
     nan = jnp.asarray(jnp.nan, dt)
     eta_out = jnp.where(valid, x_out[0], nan)
     om_out = jnp.where(valid, jnp.abs(x_out[1]), nan)
-    br = jnp.full((2,), jnp.nan, dt) if bracket is None else jnp.where(valid, jnp.stack(bracket), nan)
+    br = jnp.where(valid, jnp.stack(bracket), nan)
     return HopfPoint(eta_out, om_out, 2 * jnp.pi / om_out, res, valid, status.astype(jnp.int32), br)
 
 
-@functools.partial(jax.jit, static_argnames=("contact", "n", "order", "iterations", "rounds", "k"))
-def _onset_scan(params, rss, inclination, segs, eta_range, *, contact, n, order, iterations, rounds=2, k=8):
-    """The onset from a batched abscissa scan over `eta_range` (`n` log-spaced
-    points), narrowing and Newton; also returns the scan (ηΠ grid, abscissa, |Im|)."""
+#: abscissa samples per batched round, of the scan and of each narrowing round
+_BATCH = 8
+
+
+def _schedule(n, rounds):
+    """Rounds of `_search`: the scan's ``ceil(n / _BATCH)`` chunks, then `rounds`
+    narrowing rounds; returns (scan chunks, all rounds)."""
+    chunks = -(-n // _BATCH)
+    return chunks, chunks + rounds
+
+
+def _search(params, rss, inclination, segs, eta_range, bracket, loses, guess, start, *, contact, n, order,
+            iterations, rounds=2):
+    """Every onset and crossing search in one program (one trace of the abscissa, of
+    the Hopf residual, of the spectrum check), so `critical_eta_pi` (both paths) and
+    `stability_boundary` share one compile.
+
+    Rounds ``r = start, …`` of `_BATCH` abscissa samples each: the scan of `n`
+    log-spaced ηΠ in `eta_range` in chunks (its bracket is the largest interval
+    where stability is lost, ``found`` whether there is one), then `rounds`
+    narrowing rounds of the bracket (each keeping the largest sub-interval with the
+    same kind of sign change, `loses`), then Newton from the bracket. ``start = 0``:
+    the whole search; ``start`` = the scan's chunk count (`_schedule`): narrow and
+    refine `bracket` (lo, hi, a_lo, a_hi, w_lo, w_hi); ``start`` = all rounds: Newton
+    from `guess` (ηΠ, ω) without a bracket. Returns the `HopfPoint` (masked with
+    ``found``) and the scan (ηΠ grid, abscissa, |Im|)."""
     absc = _abscissa_fn(params, contact, rss, inclination, segs, order)
+    chunks, total = _schedule(n, rounds)
+    dt = eta_range.dtype
     lo, hi = jax.lax.stop_gradient(eta_range)
-    etas = lo * (hi / lo) ** (jnp.arange(n, dtype=lo.dtype) / (n - 1))
-    a, w = jax.vmap(absc)(etas)
-    found, i = _crossing_index(a, True)
-    br = _narrow(absc, (etas[i], etas[i + 1], a[i], a[i + 1], w[i], w[i + 1]), True, rounds, k)
-    h = _solve_crossing(params, contact, rss, inclination, segs, _bracket_start(br), (br[0], br[1]), True, order,
+    size = chunks * _BATCH
+    grid = lo * (hi / lo) ** (jnp.minimum(jnp.arange(size), n - 1).astype(dt) / max(n - 1, 1))
+    t = jnp.arange(1, _BATCH + 1, dtype=dt) / (_BATCH + 1)
+    bracket = tuple(jax.lax.stop_gradient(bracket))
+
+    def body(r, c):
+        a_s, w_s, br, found = c
+        scanning = r < chunks
+        at = jnp.minimum(r, chunks - 1) * _BATCH
+        x = jnp.where(scanning, jax.lax.dynamic_slice(grid, (at,), (_BATCH,)), br[0] * (br[1] / br[0]) ** t)
+        a, w = jax.vmap(absc)(x)
+        a_s = jnp.where(scanning, jax.lax.dynamic_update_slice(a_s, a, (at,)), a_s)
+        w_s = jnp.where(scanning, jax.lax.dynamic_update_slice(w_s, w, (at,)), w_s)
+        # narrowing: the largest sub-interval of the bracket with its kind of sign change
+        xs = jnp.concatenate([br[0][None], x, br[1][None]])
+        As = jnp.concatenate([br[2][None], a, br[3][None]])
+        Ws = jnp.concatenate([br[4][None], w, br[5][None]])
+        ok, j = _crossing_index(As, loses)
+        narrowed = (xs[j], xs[j + 1], As[j], As[j + 1], Ws[j], Ws[j + 1])
+        br = tuple(jnp.where(~scanning & ok, v, o) for v, o in zip(narrowed, br))
+        # once the scan's last chunk is in: its bracket
+        last = r == chunks - 1
+        hit, i = _crossing_index(a_s[:n], loses)
+        scanned = (grid[i], grid[i + 1], a_s[i], a_s[i + 1], w_s[i], w_s[i + 1])
+        br = tuple(jnp.where(last, v, o) for v, o in zip(scanned, br))
+        return a_s, w_s, br, jnp.where(last, hit, found)
+
+    init = (jnp.full((size,), jnp.nan, dt), jnp.full((size,), jnp.nan, dt), bracket, jnp.ones((), bool))
+    a_s, w_s, br, found = jax.lax.fori_loop(start, total, body, init)
+    from_guess = start >= total
+    x0 = jnp.where(from_guess, jax.lax.stop_gradient(guess), _bracket_start(br))
+    nan = jnp.asarray(jnp.nan, dt)
+    h = _solve_crossing(params, contact, rss, inclination, segs, x0,
+                        (jnp.where(from_guess, nan, br[0]), jnp.where(from_guess, nan, br[1])), loses, order,
                         iterations)
-    nan = jnp.asarray(jnp.nan, lo.dtype)
     h = h._replace(eta_pi=jnp.where(found, h.eta_pi, nan), omega=jnp.where(found, h.omega, nan),
                    pitch=jnp.where(found, h.pitch, nan), has_onset=found & h.has_onset,
                    status=jnp.where(found, h.status, 1).astype(jnp.int32),
                    bracket=jnp.where(found, h.bracket, nan))
-    return h, (etas, a, w)
+    return h, (grid[:n], a_s[:n], w_s[:n])
 
 
-@functools.partial(jax.jit, static_argnames=("contact", "order", "iterations", "rounds", "k"))
-def _refine_crossing(params, rss, inclination, segs, br, loses, *, contact, order, iterations, rounds=2, k=8):
-    """A crossing from a bracket of the scan (both kinds; see `_crossing_index`)."""
-    absc = _abscissa_fn(params, contact, rss, inclination, segs, order)
-    br = _narrow(absc, tuple(br), loses, rounds, k)
-    return _solve_crossing(params, contact, rss, inclination, segs, _bracket_start(br), (br[0], br[1]), loses,
-                           order, iterations)
+_search_jit = jax.jit(_search, static_argnames=("contact", "n", "order", "iterations", "rounds"))
 
 
-@functools.partial(jax.jit, static_argnames=("contact", "order", "iterations"))
-def _onset_from_guess(params, rss, inclination, segs, guess, *, contact, order, iterations):
-    return _solve_crossing(params, contact, rss, inclination, segs, guess, None, True, order, iterations)
+def _run_search(params, rss, inclination, segs, eta_range, *, contact, n, order, iterations, bracket=None,
+                loses=True, guess=None):
+    """`_search` in one of its three modes: the scan (default), narrowing a scan
+    `bracket` (6,), or Newton from `guess` (2,)."""
+    dt = eta_range.dtype
+    chunks, total = _schedule(n, 2)
+    start = total if guess is not None else chunks if bracket is not None else 0
+    bracket = jnp.full((6,), jnp.nan, dt) if bracket is None else jnp.asarray(bracket, dt)
+    guess = jnp.zeros((2,), dt) if guess is None else jnp.asarray(guess, dt)
+    return _search_jit(params, rss, inclination, segs, eta_range, bracket, jnp.asarray(loses), guess,
+                       jnp.asarray(start, jnp.int32), contact=contact, n=n, order=order, iterations=iterations)
 
 
 def _check_range(eta_pi_range):
@@ -781,13 +831,10 @@ def critical_eta_pi(params: Params, contact: Contact = "ideal", rss: RssLike | N
     dt = jnp.result_type(params.eta_pi, float)
     rss_a = None if rss is None else jnp.asarray(rss, dtype=dt)
     incl = jnp.asarray(inclination, dtype=dt)
-    if guess is not None:
-        return _onset_from_guess(params, rss_a, incl, segs, jnp.asarray(guess, dtype=dt), contact=contact,
-                                 order=order, iterations=iterations)
     _check_range(eta_pi_range)
     n = _check_int("n", n, 2)
-    return _onset_scan(params, rss_a, incl, segs, jnp.asarray(eta_pi_range, dtype=dt), contact=contact, n=n,
-                       order=order, iterations=iterations)[0]
+    return _run_search(params, rss_a, incl, segs, jnp.asarray(eta_pi_range, dtype=dt), contact=contact, n=n,
+                       order=order, iterations=iterations, guess=guess)[0]
 
 
 class StabilityBoundary(NamedTuple):
@@ -849,7 +896,7 @@ def stability_boundary(params: Params, contact: Contact = "ideal", rss: RssLike 
     with jax.enable_x64(True):
         rss_a = None if rss is None else jnp.asarray(rss, dtype=float)
         incl = jnp.asarray(inclination, float)
-        hop, (etas, a, w) = _onset_scan(params, rss_a, incl, None, jnp.asarray([lo, hi]), contact=contact, n=n,
+        hop, (etas, a, w) = _run_search(params, rss_a, incl, None, jnp.asarray([lo, hi]), contact=contact, n=n,
                                         order=order, iterations=30)
         etas, a, w = (np.asarray(x) for x in (etas, a, w))
         pos = a > 0
@@ -863,9 +910,9 @@ def stability_boundary(params: Params, contact: Contact = "ideal", rss: RssLike 
             if i == onset_i:
                 h = hop
             else:
-                br = jnp.asarray([etas[i], etas[i + 1], a[i], a[i + 1], w[i], w[i + 1]])
-                h = _refine_crossing(params, rss_a, incl, None, br, jnp.asarray(lose), contact=contact, order=order,
-                                     iterations=30)
+                br = np.asarray([etas[i], etas[i + 1], a[i], a[i + 1], w[i], w[i + 1]])
+                h = _run_search(params, rss_a, incl, None, jnp.asarray([lo, hi]), contact=contact, n=n, order=order,
+                                iterations=30, bracket=br, loses=lose)[0]
             if bool(h.has_onset):
                 e_c, om = float(h.eta_pi), float(h.omega)
             else:
@@ -998,8 +1045,11 @@ def _batched(params: Params, parameter: str, values):
 
 @functools.partial(jax.jit, static_argnames=("contact", "n", "order"))
 def _onset_curve_jit(batch, rss, inclination, eta_range, *, contact, n, order):
+    dt = eta_range.dtype
+
     def one(p):
-        return _onset_scan(p, rss, inclination, None, eta_range, contact=contact, n=n, order=order,
-                           iterations=30)[0]
+        return _search(p, rss, inclination, None, eta_range, jnp.full((6,), jnp.nan, dt), jnp.asarray(True),
+                       jnp.zeros((2,), dt), jnp.asarray(0, jnp.int32), contact=contact, n=n, order=order,
+                       iterations=30)[0]
 
     return jax.vmap(one)(batch)

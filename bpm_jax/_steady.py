@@ -27,6 +27,7 @@ import numpy as np
 
 from ._bha import bha_statics, contact_compliance
 from ._bit import bit_rate, hole_direction, rotate
+from ._implicit import implicit_root
 from ._params import Params
 from ._step import _residual_walls, _solve_walls, gauge_radius, param_walls
 from .contact import Circle, check_smoothing, isotropic_compliance
@@ -87,6 +88,9 @@ def steady_state(params: Params, rss_force: ArrayLike, inclination: ArrayLike = 
     """
     check_steady_options(clearance_profile, kinematics)
     check_smoothing(contact_smoothing)
+    for name, v, least in (("iterations", iterations, 1), ("ncp_sweeps", ncp_sweeps, 0), ("ncp_polish", ncp_polish, 0)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < least:
+            raise ValueError(f"{name} must be an integer ≥ {least}, got {v!r}")
     dtype = params.dtype
     f = jnp.asarray(rss_force, dtype=dtype)
     mu = None if contact_smoothing is None else jnp.asarray(contact_smoothing, dtype)
@@ -113,43 +117,50 @@ def _steady_jit(params, f, inclination, iterations, ncp_sweeps, ncp_polish, mu=N
     walls = param_walls(params, dtype).smoothed(mu)
     load = jnp.stack([-params.weight * jnp.sin(inclination), jnp.zeros((), dtype)])
     args = (params, f, load, walls, mu)
+    gauge = params.has_tilt_limit
+    # Newton on constants: one loop body (one residual, one contact solve) to compile
+    # and no tangents through the loop; `implicit_root` gives the root its derivative
+    const = jax.tree_util.tree_map(jax.lax.stop_gradient, args)
+    lim = gauge_radius(const[0].tilt_limit, dtype) if gauge else None
 
-    def solve(u, with_gauge, args=args):
-        return _residual(u, with_gauge, *args, ncp_sweeps, ncp_polish)
-
-    def newton(u, with_gauge):
-        # the iterations run on constants (one loop body to compile, no tangents
-        # through it); the last step, with the live inputs, carries the derivative:
-        # at the root it is the implicit-function tangent −J⁻¹ ∂r/∂θ
-        const = jax.tree_util.tree_map(jax.lax.stop_gradient, args)
+    def body(k, c):
+        u = c[0]
+        with_gauge = False
+        if gauge:
+            # `iterations` steps without the gauge, then from that unsaturated state
+            # with its tilt pulled onto the disc (the kinked law sends Newton from a
+            # cold start to the wrong side of the disc) `iterations` steps with it
+            with_gauge = k >= iterations
+            u = jnp.where(k == iterations, _onto_disc(u, lim), u)
 
         def value_and_jacobian(v):
-            r = solve(v, with_gauge, const)[0]
+            r = _residual(v, with_gauge, *const, ncp_sweeps, ncp_polish)[0]
             return r, r
 
-        def body(_, c):
-            v = c[0]
-            J, r = jax.jacfwd(value_and_jacobian, has_aux=True)(v)
-            return v - jnp.linalg.solve(J, r), J
+        J, r = jax.jacfwd(value_and_jacobian, has_aux=True)(u)
+        return u - jnp.linalg.solve(J, r), J
 
-        u, J = jax.lax.fori_loop(0, iterations - 1, body, (jax.lax.stop_gradient(u), jnp.eye(4, dtype=dtype)))
-        # J is from the last iteration (at the iterate before u, a converged step away)
-        return u - jnp.linalg.solve(J, solve(u, with_gauge)[0])
-
-    u = newton(jnp.zeros((4,), dtype), False)
-    if params.has_tilt_limit:
-        # continue from the unsaturated state with its tilt pulled onto the disc (the
-        # kinked law sends Newton from a cold start to the wrong side of the disc)
-        psi = u[2:]
-        r0 = jnp.sqrt(jnp.sum(psi * psi))
-        lim = gauge_radius(params.tilt_limit, dtype)
-        scale = jnp.where(r0 > lim, lim / jnp.where(r0 > lim, r0, 1.0), 1.0)
-        u = newton(jnp.concatenate([u[:2], psi * scale]), True)
-    r, (F, free, resp, Fg) = solve(u, params.has_tilt_limit)
+    steps = 2 * iterations if gauge else iterations
+    u, J = jax.lax.fori_loop(0, steps, body, (jnp.zeros((4,), dtype), jnp.eye(4, dtype=dtype)))
+    # J is from the last step (at the iterate before u, a converged step away)
+    u = implicit_root(functools.partial(_root_residual, gauge, ncp_sweeps, ncp_polish), u, J, args)
+    r, (F, free, resp, Fg) = _residual(u, gauge, *args, ncp_sweeps, ncp_polish)
     Cb = isotropic_compliance(jnp.asarray(contact_compliance(params.segments), dtype=dtype))
     ncp = _residual_walls(free.deflection, Cb, walls, F)
     return SteadyState(u[:2], u[2:], F, resp.deflection, resp.bit_force, resp.bit_moment,
                        jnp.max(jnp.abs(r)), ncp, -Fg)
+
+
+def _onto_disc(u, lim):
+    """``u = (κ, ψ)`` with the tilt ψ scaled onto the disc |ψ| ≤ `lim`."""
+    psi = u[2:]
+    r0 = jnp.sqrt(jnp.sum(psi * psi))
+    scale = jnp.where(r0 > lim, lim / jnp.where(r0 > lim, r0, 1.0), 1.0)
+    return jnp.concatenate([u[:2], psi * scale])
+
+
+def _root_residual(with_gauge, ncp_sweeps, ncp_polish, args, u):
+    return _residual(u, with_gauge, *args, ncp_sweeps, ncp_polish)[0]
 
 
 def _residual(u, with_gauge, params, f, load, walls, mu, ncp_sweeps, ncp_polish):
@@ -168,13 +179,13 @@ def _residual(u, with_gauge, params, f, load, walls, mu, ncp_sweeps, ncp_polish)
     resp = bha_statics(params.segments, g, f, params.rss_position, load, F)
     # Θ0 − θ0 = −ψ and dθ0/dξ = κ
     r_rate = kappa - bit_rate(resp.bit_moment, params.eta_pi, params.epsilon, params.flip)
-    if with_gauge:
+    if with_gauge is not False:  # True, or a traced flag (`_steady_jit`'s two phases)
         # the cutters carry F0 + F_g (F_g = −G) with the tilt R(ϖ)(F0 + F_g)/ηΠ on |ψ| ≤ ψ*
         c = rotate(jnp.eye(2, dtype=dtype), params.walk).T / params.eta_pi  # (2, 2) matrix R(ϖ)/ηΠ
         # the gauge row: a circle of radius ψ*, smoothed with the stabilizers as in `simulate`
         mu_g = None if mu is None else (mu if mu.ndim == 0 else mu[-1])  # as `Smoothed.append`
         gauge = Circle(gauge_radius(params.tilt_limit, dtype)[None]).smoothed(mu_g)
-        Fg = gauge.single(0, c @ resp.bit_force, c)
+        Fg = jnp.where(with_gauge, gauge.single(0, c @ resp.bit_force, c), 0.0)
     else:
         Fg = jnp.zeros((2,), dtype)
     r_dir = -psi - (hole_direction(jnp.zeros(2, dtype), resp.bit_force + Fg, params.eta_pi, params.walk))

@@ -271,3 +271,20 @@ def test_bad_onset_arguments_raise():
         bpm.onset_curve(bench(), "eta_pi", [0.1])
     with pytest.raises(ValueError, match="walk"):
         bpm.onset_curve(bench(), "walk", [0.0, 2.0])  # 2 rad ≥ π/2
+
+
+def test_every_search_path_is_one_program():
+    # the scan, the refinement of stability_boundary's other crossings and the guess
+    # path are one compiled program: after the first call, none of them compiles
+    p = bpm.Params(segments=(1.0, 0.8, 1.2), rss_position=0.3, eta_pi=0.3, epsilon=0.1, walk=0.1, flip=-0.1,
+                   weight=1e-3, clearance=(2e-3, 2e-3))
+    h = bpm.critical_eta_pi(p, "free")
+    with count_compiles() as c:
+        b = bpm.stability_boundary(p, "free")  # its one crossing goes through the refinement path
+        g = bpm.critical_eta_pi(p, "free", guess=(float(b.crossings[0]), 1.0))
+    assert c.traces == 0 and c.compiles == 0
+    # floating stabilizers: stability is regained (not lost) as ηΠ decreases through
+    # the crossing, so there is no onset, and no path reports one
+    assert h.status_name() == "no_onset" and b.loses_stability.tolist() == [False] and not b.has_onset
+    assert b.abscissa[0] < 0 < b.abscissa[-1]
+    assert not bool(g.has_onset) and g.status_name() != "onset" and np.isnan(float(g.eta_pi))
