@@ -586,6 +586,20 @@ def compile_time(ctx: Context):
     if not ctx.float32:
         worst = max(out, key=out.get)
         ctx.target(f"compile < 10 s (worst: {worst})", out[worst], 10, "s", "<=")
+        # the linear-stability entry points (float64: they compute in the Params dtype),
+        # for the seed BHA with its stabilizer on the wall under a constant force
+        p1 = p0.replace(clearance=1e-3)
+        force = jnp.asarray([2e-2, 5e-3])
+        eps = jnp.asarray(p0.epsilon)
+        for label, fn, args in (
+            ("steady_state", lambda f: bpm.steady_state(p1, f).curvature, (force,)),
+            ("critical_eta_pi ideal", lambda e: bpm.critical_eta_pi(p1.replace(epsilon=e)).eta_pi, (eps,)),
+            ("critical_eta_pi steady", lambda e: bpm.critical_eta_pi(p1.replace(epsilon=e), "steady", force).eta_pi,
+             (eps,)),
+        ):
+            t0 = time.perf_counter()
+            jax.jit(fn).lower(*args).compile()
+            ctx.row("compile time", "bpm_jax", label, compile_s=time.perf_counter() - t0, seconds=None)
 
 
 # ---------------------------------------------------------------------------------------

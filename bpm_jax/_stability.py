@@ -132,7 +132,8 @@ def contact_tangent(params: Params, rss_force: ArrayLike, inclination: ArrayLike
     `params` has a tilt limit) the bit gauge, whose row is the tilt ψ held on the
     circle |ψ| = ψ* when the steady tilt is saturated (zero tangent otherwise).
     """
-    return _steady_linearisation(params, rss_force, inclination)[0]
+    dt = params.dtype
+    return _steady_linearisation_jit(params, jnp.asarray(rss_force, dt), jnp.asarray(inclination, dt))[0]
 
 
 def _segment_values(params, segments, contact):
@@ -174,8 +175,13 @@ def characteristic_matrix(params: Params, s: ArrayLike, contact: Contact = "idea
     _check_contact(contact)
     segs = _segment_values(params, segments, contact)
     tangent = _tangent_for(params, contact, rss_force, inclination, tangent)
-    law = _law_matrix(params, contact, inclination, tangent, None if segments is None else segs)
-    return _delta(law, segs, s)
+    return _characteristic_jit(params, s, contact, inclination, tangent, None if segments is None else segs)
+
+
+@functools.partial(jax.jit, static_argnames=("contact",))
+def _characteristic_jit(params, s, contact, inclination, tangent, segs):
+    law = _law_matrix(params, contact, inclination, tangent, segs)
+    return _delta(law, params.segments if segs is None else segs, s)
 
 
 def _law_matrix(params, contact, inclination, tangent, segments=None):
@@ -349,8 +355,13 @@ def generator_matrix(params: Params, contact: Contact = "ideal", *, inclination:
     _check_contact(contact)
     segs = _segment_values(params, segments, contact)
     tangent = _tangent_for(params, contact, rss_force, inclination, tangent)
-    return _generator(_law_matrix(params, contact, inclination, tangent, None if segments is None else segs), segs,
-                      order)
+    return _generator_jit(params, contact, inclination, tangent, None if segments is None else segs, int(order))
+
+
+@functools.partial(jax.jit, static_argnames=("contact", "order"))
+def _generator_jit(params, contact, inclination, tangent, segs, order):
+    law = _law_matrix(params, contact, inclination, tangent, segs)
+    return _generator(law, params.segments if segs is None else segs, order)
 
 
 def _generator(law, segments, order):
@@ -729,7 +740,7 @@ def _search(params, rss, inclination, segs, eta_range, bracket, loses, guess, st
         scanning = r < chunks
         at = jnp.minimum(r, chunks - 1) * _BATCH
         x = jnp.where(scanning, jax.lax.dynamic_slice(grid, (at,), (_BATCH,)), br[0] * (br[1] / br[0]) ** t)
-        a, w = jax.vmap(absc)(x)
+        a, w = (v.astype(dt) for v in jax.vmap(absc)(x))
         a_s = jnp.where(scanning, jax.lax.dynamic_update_slice(a_s, a, (at,)), a_s)
         w_s = jnp.where(scanning, jax.lax.dynamic_update_slice(w_s, w, (at,)), w_s)
         # narrowing: the largest sub-interval of the bracket with its kind of sign change
@@ -828,7 +839,9 @@ def critical_eta_pi(params: Params, contact: Contact = "ideal", rss: RssLike | N
     segs = None if segments is None else _segment_values(params, segments, contact)
     iterations = _check_int("iterations", iterations, 1)
     order = _check_int("order", order, 4)
-    dt = jnp.result_type(params.eta_pi, float)
+    # the linear analysis computes in JAX's default float (float64 with x64 enabled,
+    # whatever the Params dtype): the onset's Newton tolerance needs the precision
+    dt = jnp.result_type(float)
     rss_a = None if rss is None else jnp.asarray(rss, dtype=dt)
     incl = jnp.asarray(inclination, dtype=dt)
     _check_range(eta_pi_range)

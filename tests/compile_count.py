@@ -20,6 +20,8 @@ def _listener(name, duration, **kwargs):
         if name in c:
             c[name] += 1
             c.seconds[name] += duration
+            if name == _COMPILE and duration >= 0.5:  # the programs that cost something
+                c.slow.append((kwargs.get("fun_name", "?"), round(duration, 2)))
 
 
 jax.monitoring.register_event_duration_secs_listener(_listener)
@@ -31,6 +33,7 @@ class Counts(dict):
     def __init__(self):
         super().__init__({e: 0 for e in _EVENTS})
         self.seconds = {e: 0.0 for e in _EVENTS}
+        self.slow: list[tuple[str, float]] = []
 
     @property
     def traces(self) -> int:
@@ -41,9 +44,10 @@ class Counts(dict):
         return self[_COMPILE]
 
     def report(self) -> dict:
-        """Compiles and seconds spent tracing, lowering and compiling."""
+        """Compiles and seconds spent tracing, lowering and compiling, and the
+        compiles of at least 0.5 s as (program name, seconds)."""
         return dict(compiles=self.compiles, trace_s=self.seconds[_TRACE], lower_s=self.seconds[_LOWER],
-                    compile_s=self.seconds[_COMPILE])
+                    compile_s=self.seconds[_COMPILE], slow=self.slow)
 
 
 @contextlib.contextmanager

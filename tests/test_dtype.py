@@ -106,3 +106,17 @@ def test_sweep_runs_in_the_params_dtype():
 def test_mixed_leaves_promote():
     p = bpm.Params(**{**BASE, "eta_pi": jnp.asarray(0.25, F32)})  # the Python floats are float64 leaves
     assert p.dtype == jnp.float64
+
+
+def test_onsets_of_float32_params_are_computed_in_float64():
+    # the linear analysis needs float64 (its Newton tolerance): float32 Params, with
+    # x64 enabled, give the float64 onsets, on the scan and the guess paths alike
+    kw = dict(segments=(1.0, 1.0), rss_position=1 / 6, eta_pi=0.2, epsilon=0.1, weight=0.0, clearance=1e-3, walk=0.2)
+    p64 = bpm.Params(**kw)
+    p32 = _as32(p64)
+    assert p32.dtype == jnp.float32
+    ref = bpm.critical_eta_pi(p64)
+    for h in (bpm.critical_eta_pi(p32), bpm.critical_eta_pi(p32, guess=(float(ref.eta_pi) * 1.01, float(ref.omega)))):
+        assert h.eta_pi.dtype == jnp.float64 and h.status_name() == "onset"
+        # the float32 rounding of the inputs (ε, the RSS position) moves the onset by ~1e-8
+        assert float(h.eta_pi) == pytest.approx(float(ref.eta_pi), rel=1e-6)
