@@ -15,7 +15,7 @@ from ._actuation import RssSchedule
 from ._params import _values
 from ._step import _as_direction
 
-__all__ = ["DEFAULT_STEPS_PER_UNIT", "_n_steps", "_check_inputs", "_check_walls", "_chunk_size"]
+__all__ = ["DEFAULT_STEPS_PER_UNIT", "_n_steps", "_check_int", "_check_inputs", "_check_walls", "_chunk_size"]
 
 #: Default grid: 50 steps per unit length ℓ1 (h = 0.02).
 DEFAULT_STEPS_PER_UNIT = 50
@@ -34,6 +34,13 @@ def _n_steps(length, steps_per_unit) -> int:
             f"length = {length!r} is not a whole number of steps of h = 1/{steps_per_unit}"
         )
     return N
+
+
+def _check_int(name, v, least):
+    """`v` as an int, or a ValueError unless it is an integer (not a bool) ≥ `least`."""
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < least:
+        raise ValueError(f"{name} must be an integer ≥ {least}, got {v!r}")
+    return int(v)
 
 
 def _check_inputs(rss, initial_inclination, initial_bit_inclination, dtype):

@@ -32,8 +32,8 @@ without a starting guess: the spectral abscissa (the largest real part of the
 non-zero eigenvalues of the pseudospectral generator, `generator_matrix`) is
 evaluated on a log-spaced ηΠ grid in batched rounds of a jitted loop; the largest
 interval where it changes sign from + (below) to − (above) is narrowed by two more
-batched rounds of the same loop; Newton's method on ``det Δ(iω; ηΠ) = 0`` refines the crossing; and the
-result is accepted only if Newton converged, ηΠ* > 0, it lies in the bracket, the
+batched rounds of the same loop; Newton's method on ``det Δ(iω; ηΠ) = 0`` refines
+the crossing; and the result is accepted only if Newton converged, ηΠ* > 0, it lies in the bracket, the
 root pair is the rightmost one there (no other non-zero eigenvalue to its right)
 and it crosses the right way (``Re dS/dηΠ < 0``). Otherwise ηΠ* is NaN and
 `HopfPoint.status` says why. The derivative of ηΠ* is that of the implicit function
@@ -53,6 +53,7 @@ import numpy as np
 from ._bha import bha_statics, contact_compliance
 from ._bit import bit_rate, hole_direction
 from ._implicit import implicit_root
+from ._options import _check_int
 from ._params import LEAF_NAMES, PER_STABILIZER, Params, _values
 from ._steady import check_steady_options, steady_state
 from ._step import _solve_walls, static_contact
@@ -432,8 +433,7 @@ def linear_stability(params: Params, contact: Contact = "ideal", rss: RssLike | 
     _check_contact(contact, kinematics, contact_smoothing, clearance_profile)
     if method not in ("spectral", "grid"):
         raise ValueError(f'method must be "spectral" or "grid", got {method!r}')
-    if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or order < 4:
-        raise ValueError(f"order must be an integer ≥ 4, got {order!r}")
+    order = _check_int("order", order, 4)
     if contact == "steady" and rss is None:
         raise ValueError('contact="steady" needs rss (the constant RSS force of the steady state)')
     with jax.enable_x64(True):
@@ -702,32 +702,34 @@ def _solve_crossing(params, contact, rss, inclination, segs, x0, bracket, loses,
 
 #: abscissa samples per batched round, of the scan and of each narrowing round
 _BATCH = 8
+#: narrowing rounds of the scan's bracket
+_ROUNDS = 2
 
 
-def _schedule(n, rounds):
-    """Rounds of `_search`: the scan's ``ceil(n / _BATCH)`` chunks, then `rounds`
+def _schedule(n):
+    """Rounds of `_search`: the scan's ``ceil(n / _BATCH)`` chunks, then `_ROUNDS`
     narrowing rounds; returns (scan chunks, all rounds)."""
     chunks = -(-n // _BATCH)
-    return chunks, chunks + rounds
+    return chunks, chunks + _ROUNDS
 
 
 def _search(params, rss, inclination, segs, eta_range, bracket, loses, guess, start, *, contact, n, order,
-            iterations, rounds=2):
+            iterations):
     """Every onset and crossing search in one program (one trace of the abscissa, of
     the Hopf residual, of the spectrum check), so `critical_eta_pi` (both paths) and
     `stability_boundary` share one compile.
 
     Rounds ``r = start, …`` of `_BATCH` abscissa samples each: the scan of `n`
     log-spaced ηΠ in `eta_range` in chunks (its bracket is the largest interval
-    where stability is lost, ``found`` whether there is one), then `rounds`
+    where stability is lost, ``found`` whether there is one), then `_ROUNDS`
     narrowing rounds of the bracket (each keeping the largest sub-interval with the
-    same kind of sign change, `loses`), then Newton from the bracket. ``start = 0``:
-    the whole search; ``start`` = the scan's chunk count (`_schedule`): narrow and
+    same kind of sign change, `loses`), then Newton from the bracket.
+    ``start = 0``: the whole search; ``start`` = the scan's chunk count (`_schedule`): narrow and
     refine `bracket` (lo, hi, a_lo, a_hi, w_lo, w_hi); ``start`` = all rounds: Newton
     from `guess` (ηΠ, ω) without a bracket. Returns the `HopfPoint` (masked with
     ``found``) and the scan (ηΠ grid, abscissa, |Im|)."""
     absc = _abscissa_fn(params, contact, rss, inclination, segs, order)
-    chunks, total = _schedule(n, rounds)
+    chunks, total = _schedule(n)
     dt = eta_range.dtype
     lo, hi = jax.lax.stop_gradient(eta_range)
     size = chunks * _BATCH
@@ -772,7 +774,7 @@ def _search(params, rss, inclination, segs, eta_range, bracket, loses, guess, st
     return h, (grid[:n], a_s[:n], w_s[:n])
 
 
-_search_jit = jax.jit(_search, static_argnames=("contact", "n", "order", "iterations", "rounds"))
+_search_jit = jax.jit(_search, static_argnames=("contact", "n", "order", "iterations"))
 
 
 def _run_search(params, rss, inclination, segs, eta_range, *, contact, n, order, iterations, bracket=None,
@@ -780,7 +782,7 @@ def _run_search(params, rss, inclination, segs, eta_range, *, contact, n, order,
     """`_search` in one of its three modes: the scan (default), narrowing a scan
     `bracket` (6,), or Newton from `guess` (2,)."""
     dt = eta_range.dtype
-    chunks, total = _schedule(n, 2)
+    chunks, total = _schedule(n)
     start = total if guess is not None else chunks if bracket is not None else 0
     bracket = jnp.full((6,), jnp.nan, dt) if bracket is None else jnp.asarray(bracket, dt)
     guess = jnp.zeros((2,), dt) if guess is None else jnp.asarray(guess, dt)
@@ -794,12 +796,6 @@ def _check_range(eta_pi_range):
         return
     if v.shape != (2,) or not (0 < v[0] < v[1] and np.isfinite(v[1])):
         raise ValueError(f"eta_pi_range must be (low, high) with 0 < low < high, got {eta_pi_range!r}")
-
-
-def _check_int(name, v, least):
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < least:
-        raise ValueError(f"{name} must be an integer ≥ {least}, got {v!r}")
-    return int(v)
 
 
 def critical_eta_pi(params: Params, contact: Contact = "ideal", rss: RssLike | None = None, *, guess: float | None = None,

@@ -28,6 +28,7 @@ import numpy as np
 from ._bha import bha_statics, contact_compliance
 from ._bit import bit_rate, hole_direction, rotate
 from ._implicit import implicit_root
+from ._options import _check_int
 from ._params import Params
 from ._step import _residual_walls, _solve_walls, gauge_radius, param_walls
 from .contact import Circle, check_smoothing, isotropic_compliance
@@ -88,9 +89,8 @@ def steady_state(params: Params, rss_force: ArrayLike, inclination: ArrayLike = 
     """
     check_steady_options(clearance_profile, kinematics)
     check_smoothing(contact_smoothing)
-    for name, v, least in (("iterations", iterations, 1), ("ncp_sweeps", ncp_sweeps, 0), ("ncp_polish", ncp_polish, 0)):
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < least:
-            raise ValueError(f"{name} must be an integer ≥ {least}, got {v!r}")
+    iterations = _check_int("iterations", iterations, 1)
+    ncp_sweeps, ncp_polish = _check_int("ncp_sweeps", ncp_sweeps, 0), _check_int("ncp_polish", ncp_polish, 0)
     dtype = params.dtype
     f = jnp.asarray(rss_force, dtype=dtype)
     mu = None if contact_smoothing is None else jnp.asarray(contact_smoothing, dtype)
