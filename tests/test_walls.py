@@ -174,3 +174,11 @@ def test_steady_state_takes_simulates_walls_and_refuses_what_has_no_steady_state
         bpm.steady_state(p, f, kinematics="exact")
     with pytest.raises(ValueError, match="contact_smoothing"):
         bpm.steady_state(p, f, contact_smoothing=-1.0)
+
+
+@pytest.mark.parametrize("kw", [dict(iterations=0), dict(iterations=True), dict(ncp_sweeps=-1), dict(ncp_polish=1.5)])
+def test_steady_state_refuses_bad_iteration_counts(kw):
+    # checked before anything is traced: a clear error, not a silent zero-step solve
+    p = bpm.Params(segments=(1.0, 1.0), rss_position=1 / 6, eta_pi=0.2, epsilon=0.1, clearance=1e-3)
+    with pytest.raises(ValueError, match=f"{next(iter(kw))} must be an integer"):
+        bpm.steady_state(p, (1e-2, 0.0), **kw)
