@@ -586,7 +586,7 @@ def compile_time(ctx: Context):
     if not ctx.float32:
         worst = max(out, key=out.get)
         ctx.target(f"compile < 10 s (worst: {worst})", out[worst], 10, "s", "<=")
-        # the linear-stability entry points (float64: they compute in the Params dtype),
+        # the linear-stability entry points (float64, their default with x64 enabled),
         # for the seed BHA with its stabilizer on the wall under a constant force
         p1 = p0.replace(clearance=1e-3)
         force = jnp.asarray([2e-2, 5e-3])
