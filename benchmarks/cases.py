@@ -571,6 +571,9 @@ def compile_time(ctx: Context):
     c = BENCHMARK
     L = 4.0 if ctx.quick else 1600.0
     p0, rss = c.params(), c.rss()
+    c3 = c.replace(segments=(1.0, 1.0, 1.0, 1.0), walk=0.1, flip=0.05, force=(2e-2, 1e-2))
+    p3, rss3 = c3.params().replace(clearance=(1e-2, 1e-2, 5e-3)), c3.rss()
+    L3 = 4.0 if ctx.quick else 20.0
     x = jnp.asarray(c.eta_pi, ctx.dtype)
     out = {}
     for label, fn, args in (
@@ -578,14 +581,21 @@ def compile_time(ctx: Context):
         ("vmap simulate (B = 16, ξ = 20)", lambda e, r: sweep_fn(20.0, SPU)(e, r)[:, -1], sweep_grid(16, ctx.dtype)),
         ("grad simulate ξ = 10", jax.grad(lambda e: jnp.sum(
             bpm.simulate(p0.replace(eta_pi=e), rss, 10.0, SPU).hole_inclination ** 2)), (x,)),
+        # three non-ideal stabilizers, walk and flip: the contact solver's block systems
+        (f"simulate ξ = {L3:g}, 3 non-ideal", lambda e: bpm.simulate(p3.replace(eta_pi=e), rss3, L3, SPU).hole_direction,
+         (x,)),
+        ("grad simulate ξ = 10, 3 non-ideal", jax.grad(lambda e: jnp.sum(
+            bpm.simulate(p3.replace(eta_pi=e), rss3, 10.0, SPU).hole_inclination ** 2)), (x,)),
     ):
         t0 = time.perf_counter()
         jax.jit(fn).lower(*args).compile()
         out[label] = time.perf_counter() - t0
         ctx.row("compile time", "bpm_jax", label, compile_s=out[label], seconds=None)
     if not ctx.float32:
-        worst = max(out, key=out.get)
-        ctx.target(f"compile < 10 s (worst: {worst})", out[worst], 10, "s", "<=")
+        # the target is for the benchmark BHA (the 3-stabilizer rows are reported only)
+        base = {k: v for k, v in out.items() if "3 non-ideal" not in k}
+        worst = max(base, key=base.get)
+        ctx.target(f"compile < 10 s (worst: {worst})", base[worst], 10, "s", "<=")
         # the linear-stability entry points (float64, their default with x64 enabled),
         # for the seed BHA with its stabilizer on the wall under a constant force
         p1 = p0.replace(clearance=1e-3)

@@ -157,3 +157,47 @@ def test_gradients_finite_at_kinks(q, R):
 
     gq, gR = jax.grad(loss, argnums=(0, 1))(jnp.asarray(q), jnp.asarray(R))
     assert np.all(np.isfinite(np.asarray(gq))) and np.all(np.isfinite(np.asarray(gR)))
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_block_elimination_solves_the_kkt_systems_the_solver_builds(dtype):
+    # The Newton step and the tangent solve N C + D (active rows) or identity rows (free
+    # rows) by block elimination without pivoting; its validity rests on each active row
+    # being a 2×2 scaling of a matrix with a positive-definite symmetric part. Against
+    # NumPy's pivoted LU on such systems: symmetric and stage-like (skew) compliances,
+    # free rows, pinned rows (w = 1) and w down to 1e-12 (a wall force far below the
+    # wall's curvature), m = 2..4.
+    from bpm_jax.contact._linalg import solve_blocks
+
+    rng = np.random.default_rng(7)
+    solve = jax.jit(solve_blocks)
+    worst = 0.0
+    for _ in range(300):
+        m = int(rng.integers(2, 5))
+        A = rng.normal(size=(2 * m, 2 * m))
+        C = A @ A.T + 0.05 * np.eye(2 * m)
+        C += rng.uniform(0.0, 0.05) * np.trace(C) / (2 * m) * np.kron(np.eye(m), [[0.0, -1.0], [1.0, 0.0]])
+        Cb = C.reshape(m, 2, m, 2).transpose(0, 2, 1, 3)
+        rows = np.zeros((m, m, 2, 2))
+        free = rng.random(m) < 0.25
+        free[0] = False  # at least one active row
+        for i in range(m):
+            t = rng.uniform(0, 2 * np.pi)
+            n = np.array([np.cos(t), np.sin(t)])
+            nn, P = np.outer(n, n), np.eye(2) - np.outer(n, n)
+            w = 1.0 if rng.random() < 0.15 else 10.0 ** rng.uniform(-12, 0)
+            rows[i] = np.einsum("ab,jbc->jac", nn + w * P, Cb[i])
+            rows[i, i] += (1 - w) * P
+            if free[i]:
+                rows[i] = 0.0
+                rows[i, i] = np.eye(2)
+        r = np.where(free[:, None], 0.0, rng.normal(size=(m, 2)))
+        J = rows.transpose(0, 2, 1, 3).reshape(2 * m, 2 * m)
+        x = np.asarray(solve(jnp.asarray(rows, dtype), jnp.asarray(r, dtype)), float).reshape(-1)
+        ref = np.linalg.solve(J, r.reshape(-1))
+        assert np.all(x[np.repeat(free, 2)] == 0.0)
+        # backward error, the measure a stable solve bounds (the forward error also
+        # carries the systems' conditioning)
+        worst = max(worst, np.abs(J @ x - r.reshape(-1)).max() / (np.abs(J).max() * np.abs(ref).max()))
+    eps = np.finfo(dtype).eps
+    assert worst < 50 * eps, worst

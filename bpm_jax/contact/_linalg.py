@@ -42,43 +42,47 @@ def matvec(Cb, F):
     return jnp.einsum("ijab,jb->ia", Cb, F)
 
 
-def _gauss_solve(J, b):
-    """Dense solve by Gaussian elimination with partial pivoting, unrolled for the
-    small static sizes here (2m ≤ 8). Plain jnp ops: fuses under jit, batches under
-    vmap, and differentiates/transposes like any other expression."""
-    # J and b are kept apart so the map stays linear in b (the JVP's tangent)
-    n = J.shape[0]
-    A = J
-    rows = jnp.arange(n)
-    for k in range(n):
-        col = jnp.where(rows >= k, jnp.abs(A[:, k]), -1.0)
-        p = jnp.argmax(col)
-        is_k = rows == k
-        is_p = rows == p
-        A = jnp.where(is_k[:, None], A[p][None, :], jnp.where(is_p[:, None], A[k][None, :], A))
-        b = jnp.where(is_k, b[p], jnp.where(is_p, b[k], b))
-        factors = jnp.where(rows > k, A[:, k] / A[k, k], 0.0)
-        A = A - factors[:, None] * A[k][None, :]
-        b = b - factors * b[k]
-    x = [None] * n
-    for k in reversed(range(n)):
-        acc = b[k]
-        for j in range(k + 1, n):
-            acc = acc - A[k, j] * x[j]
-        x[k] = acc / A[k, k]
-    return jnp.stack(x)
+def inv2(B):
+    """Inverses of 2×2 blocks ``(..., 2, 2)`` by the adjugate."""
+    a, b, c, d = B[..., 0, 0], B[..., 0, 1], B[..., 1, 0], B[..., 1, 1]
+    adj = jnp.stack([jnp.stack([d, -b], axis=-1), jnp.stack([-c, a], axis=-1)], axis=-2)
+    return adj / (a * d - b * c)[..., None, None]
 
 
-def solve_small(J, b):
-    """``J⁻¹ b`` for a small dense ``J``: Cramer for 2×2, unrolled elimination to 8×8."""
-    if J.shape[0] == 2:
-        det = J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]
-        x0 = (J[1, 1] * b[0] - J[0, 1] * b[1]) / det
-        x1 = (J[0, 0] * b[1] - J[1, 0] * b[0]) / det
-        return jnp.stack([x0, x1])
-    if J.shape[0] <= 8:
-        return _gauss_solve(J, b)
-    return jnp.linalg.solve(J, b)
+def solve_blocks(Jb, r):
+    """``x`` ``(m, 2)`` with ``Σ_j Jb[i, j] x_j = r_i`` for blocks `Jb` ``(m, m, 2, 2)``:
+    block Gaussian elimination without pivoting, unrolled over the static ``m``, each
+    pivot block inverted in closed form.
+
+    Valid, and backward stable, for the contact solver's systems. Each block row is
+    an identity row (a free row), or a 2×2 row scaling ``N_i`` of a matrix ``S`` whose
+    symmetric part is positive definite: ``N C + D = N (C + N⁻¹D)`` with ``N⁻¹D =
+    ((1 − w)/w) P`` positive semi-definite (hard walls, ``0 < w ≤ 1`` on rows with a
+    wall force, ``w = 1`` on pinned rows), or ``N = I`` and ``D = ∂v/∂F`` positive
+    definite (smoothed walls), where ``C`` is the BHA compliance (symmetric positive
+    definite) or the stage compliance (its symmetric part positive definite). Every
+    pivot is then ``N_k`` times a Schur complement of ``S``, which keeps a positive-
+    definite symmetric part, so no pivot block is singular. Plain jnp ops: fuses
+    under jit, batches under vmap, and is linear in `r` (the JVP's tangent), so it
+    transposes for reverse mode.
+    """
+    m = Jb.shape[0]
+    T, rr = Jb, r
+    upper = []
+    for k in range(m):
+        piv = inv2(T[0, 0])
+        upper.append((piv, T[0, 1:], rr[0]))
+        if k == m - 1:
+            break
+        L = jnp.einsum("iab,bc->iac", T[1:, 0], piv)
+        T = T[1:, 1:] - jnp.einsum("iab,jbc->ijac", L, T[0, 1:])
+        rr = rr[1:] - jnp.einsum("iab,b->ia", L, rr[0])
+    xs: list = []
+    for piv, U, rk in reversed(upper):
+        if xs:
+            rk = rk - jnp.einsum("jab,jb->a", U, jnp.stack(xs[::-1]))
+        xs.append(jnp.einsum("ab,b->a", piv, rk))
+    return jnp.stack(xs[::-1])
 
 
 def tolerance(q):

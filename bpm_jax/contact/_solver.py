@@ -28,10 +28,16 @@ residual is returned by `residual` so non-convergence is visible.
   and ``w = |F|/(|F| + ρ)`` (``ρ`` = `wall.curvature`), ``N = n nᵀ + w P`` and
   ``D = (1 − w) P``: the scaled form of ``∂v/∂F = (ρ/|F|) P``, finite as ``|F| → 0``.
 
+It is solved by block elimination without pivoting (`solve_blocks`): each active
+block row is ``N_i`` times a row of a matrix whose symmetric part is positive
+definite, so no pivot block is singular. This costs a fraction of the operations
+(and of the compile time) of a pivoted elimination on the ``2m × 2m`` matrix.
+
 **Newton safeguard.** Candidates ``F + ½ΔF`` and ``F + ΔF``; for hard walls also the
 step recomputed with the wall forces released that the full step would reverse (a
-multiplier turning negative), and no kept wall force may flip side. A candidate is
-taken only if it lowers the residual.
+multiplier turning negative), and no kept wall force may flip side. The candidate
+with the smallest residual (evaluated together, batched) is taken if it lowers the
+residual.
 
 **Derivatives.** `solve` is a `jax.custom_jvp`: the tangent solves the system above
 with ``r̃ = q̇ + Ċ F + v̇`` (``v̇`` the tangent of `wall.point` at fixed ``F`` in the
@@ -48,7 +54,7 @@ import jax
 import jax.numpy as jnp
 from jax.ad_checkpoint import checkpoint_name
 
-from ._linalg import matvec, safe_norm, solve_small, tolerance, unit
+from ._linalg import matvec, safe_norm, solve_blocks, tolerance, unit
 
 #: Name of the contact solution inside the solver's tangent rule (for `jax.checkpoint` policies).
 CONTACT_NAME = "bpm_contact_force"
@@ -106,33 +112,32 @@ def _linear_solve(wall, Cb, F, r):
     rows = rows.at[idx, idx].add(D)
     ident = jnp.zeros_like(rows).at[idx, idx].set(eye)
     rows = jnp.where(active[:, None, None, None], rows, ident)
-    J = rows.transpose(0, 2, 1, 3).reshape(2 * m, 2 * m)
     rhs = jnp.where(active[:, None], -jnp.einsum("iab,ib->ia", N, r), 0.0)
-    dF = solve_small(J, rhs.reshape(2 * m)).reshape(m, 2)
+    dF = solve_blocks(rows, rhs)
     return jnp.where(active[:, None], dF, 0.0), active
 
 
-def _newton(wall, q, Cb, F):
-    """One safeguarded Newton step (module docstring)."""
+def _newton(wall, q, Cb, F, res_F):
+    """One safeguarded Newton step (module docstring) from `F`, whose residual is `res_F`."""
     r = q + matvec(Cb, F) + wall.point(F)
     dF, active = _linear_solve(wall, Cb, F, r)
-    candidates = [(F + t * dF, active) for t in (0.5, 1.0)]
+    cands, acts = [F + 0.5 * dF, F + dF], [active, active]
     if wall.hard:
         pinned = wall.pinned()
         reverse = active & ~pinned & (jnp.sum((F + dF) * F, axis=-1) < 0)
         F_rel = jnp.where(reverse[:, None], 0.0, F)
         dF2, _ = _linear_solve(wall, Cb, F_rel, q + matvec(Cb, F_rel) + wall.point(F_rel))
-        candidates.append((F_rel + dF2, active & ~reverse))
-    best, best_res = F, _max_residual(wall, q, Cb, F)
-    for cand, act in candidates:
-        ok = jnp.all(jnp.isfinite(cand))
-        if wall.hard:  # a kept wall force must not flip to the other side
-            ok &= jnp.all(jnp.where(act & ~pinned, jnp.sum(cand * F, axis=-1) >= 0, True))
-        res = _max_residual(wall, q, Cb, cand)
-        take = ok & (res < best_res)
-        best = jnp.where(take, cand, best)
-        best_res = jnp.where(take, res, best_res)
-    return best
+        cands.append(F_rel + dF2)
+        acts.append(active & ~reverse)
+    # the candidates' residuals as one batched evaluation; the first with the smallest
+    # residual is taken if it improves on F (the same choice as trying them in turn)
+    cand, act = jnp.stack(cands), jnp.stack(acts)
+    ok = jnp.all(jnp.isfinite(cand), axis=(1, 2))
+    if wall.hard:  # a kept wall force must not flip to the other side
+        ok &= jnp.all(jnp.where(act & ~pinned, jnp.sum(cand * F, axis=-1) >= 0, True), axis=1)
+    res = jnp.where(ok, jax.vmap(lambda c: _max_residual(wall, q, Cb, c))(cand), jnp.inf)
+    k = jnp.argmin(res)
+    return jnp.where(res[k] < res_F, cand[k], F)
 
 
 def _iterate(wall, q, Cb, F, sweeps, polish):
@@ -155,8 +160,8 @@ def _iterate(wall, q, Cb, F, sweeps, polish):
         return (k < polish) & (res > tol)
 
     def body(carry):
-        k, F, _ = carry
-        F = _sweep(wall, q, Cb, _newton(wall, q, Cb, F))
+        k, F, res = carry
+        F = _sweep(wall, q, Cb, _newton(wall, q, Cb, F, res))
         return k + 1, F, _max_residual(wall, q, Cb, F)
 
     res = _max_residual(wall, q, Cb, F)
