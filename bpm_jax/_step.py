@@ -480,17 +480,20 @@ def _lateral_stages(grid: Grid, params: Params, model: _Model, theta, chords0, c
         g = gravity(chords0[0] + (y_pred - trail[0]) / seg0)
 
         def gravity_pass(carry, _):
-            F, g, _, _, _, _ = carry
+            F, g = carry
             e, q0 = offsets(trail, g)
             rhs = w + hg_i * (Ax1 + e)
             qh = Qx1 + q0 + jnp.einsum("iak,k->ia", QMinv, rhs)
             F = _solve_walls(qh, C, walls, F, grid.ncp_sweeps, grid.ncp_polish)
             d = mv(Minv, rhs + hg_i * force_rates(F))
             g_new = gravity(chords0[0] + (d[2:] - trail[0]) / seg0)
-            return (F, g_new, g, e, qh, d), None
+            return (F, g_new), (g, e, qh, d)
 
-        init = (F, g, g, zx, jnp.zeros_like(Qx1), zx)
-        (F, _, g, e, qh, d), _ = jax.lax.scan(gravity_pass, init, None, length=2)
+        # the pass's results leave as outputs (the last one is kept), not as carries:
+        # a scan's JVP re-linearizes its body until the carries' tangent pattern is
+        # fixed, and carries that start as zeros would cost a second pass
+        (F, _), passes = jax.lax.scan(gravity_pass, (F, g), None, length=2)
+        g, e, qh, d = (v[-1] for v in passes)
         res = jnp.maximum(res, _residual_walls(qh, C, walls, F))
         K = K.at[i].set(e + Ax1 + mv(model.A, d) + force_rates(F))
         return (K, F, res), (d, F, g)
