@@ -193,6 +193,37 @@ def simulate_exact(
                     kinematics=Exact(rss_frame), initial_azimuth=initial_azimuth)
 
 
+def _depend_on(carry, inputs):
+    """`carry`, unchanged in value, with each floating leaf made to depend on every
+    floating leaf of `inputs` through a select that always picks the carry.
+
+    A scan's JVP (and its batching rule) repeats the body until the carries' pattern
+    of nonzero tangents (batched axes) is fixed: an initial state that does not depend
+    on the differentiated (vmapped) inputs starts with zero tangents (unbatched), gets
+    them after one step, and costs a second linearization of the whole step, nested
+    loops included. With the dependence in place the first pattern is the fixed one.
+    The select's other branch has a zero tangent and cotangent, and XLA folds it away.
+    """
+    leaves = [x for x in jax.tree_util.tree_leaves(inputs) if jnp.issubdtype(jnp.result_type(x), jnp.floating)]
+    if not leaves:
+        return carry
+    keep = jnp.ones((), bool)
+    anchors = {}
+
+    def anchor(dtype):  # computed in the carry's own dtype: no float64 value in a float32 rollout
+        if dtype not in anchors:
+            anchors[dtype] = sum(jnp.sum(jnp.asarray(x).astype(dtype)) for x in leaves)
+        return anchors[dtype]
+
+    def tie(x):
+        dt = jnp.result_type(x)
+        if not jnp.issubdtype(dt, jnp.floating):
+            return x  # the step index stays an unbatched integer
+        return jnp.where(keep, x, anchor(dt))
+
+    return jax.tree_util.tree_map(tie, carry)
+
+
 def _scan_steps(body, state, forces, chunk):
     """``lax.scan(body, state, forces)``, optionally as checkpointed chunks of `chunk` steps."""
     if chunk is None or chunk == 1:  # (chunk 1: the body itself is checkpointed per step)
@@ -228,7 +259,7 @@ def _simulate(params, rss, start, grid, N, dtype, chunk=None, smoothing=None, pr
     remat = chunk is not None  # a checkpointed rollout stores only each step's inputs
     forces = per_step_forces(rss, N, grid.h, dtype)
     ctx = Context(grid, N, dtype, kin, start)
-    carry = (kin.init(params, grid, start, dtype), observer.init(ctx))
+    carry = _depend_on((kin.init(params, grid, start, dtype), observer.init(ctx)), (params, rss, start))
     model = _model(params, grid, dtype, smoothing, profile)
 
     def body(c, f):
