@@ -109,7 +109,7 @@ class Params:
       ``n = 1``. ``0`` makes a stabilizer ideal.
     - `tilt_limit`: bit-tilt saturation ψ* in radians, ``0 ≤ ψ* ≤ ∞``, or ``None``
       (default: no saturation, model D bit for bit). With a value the bit tilt
-      ψ = θ0 − Θ0 is confined to the disc |ψ| ≤ ψ*, the bit gauge carrying
+      ψ = θ0 − Θ0 is confined to the disc ``|ψ| ≤ ψ*``, the bit gauge carrying
       whatever lateral force would tilt it further (see `bpm_jax._step`; ψ* ≈
       gauge clearance / gauge length). ``None`` versus a value is static (the
       step solves one more contact row); ``inf`` is a value that never saturates,
