@@ -68,6 +68,8 @@ markdown_extensions:
   - tables
   - toc:
       permalink: true
+  - pymdownx.betterem:        # no emphasis from the subscripts' underscores (s̃_i, λ_(k))
+      smart_enable: all
   - pymdownx.superfences
   - pymdownx.snippets:
       base_path: ["."]
