@@ -25,6 +25,7 @@ grid (``[sweep]``)::
     azimuth_deg = 0.0             # reference azimuth of plane 2 (surveys; the exact
                                   # kinematics' initial_azimuth)
     snap = false                  # round BHA lengths to the grid if they miss it
+    float32 = false               # run in float32 (default: float64)
     kinematics = "angles"         # angles | exact (simulate's kinematics)
     rss_frame = "transported"     # exact only: transported | high_side
     contact_smoothing = 1e-4      # optional soft walls, μ in units of F* (physical:
