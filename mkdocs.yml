@@ -1,6 +1,7 @@
 site_name: bpm_jax
 site_description: A JAX-accelerated, differentiable simulator of borehole propagation in directional drilling
 docs_dir: docs
+site_dir: build/site   # build/ is git-ignored
 strict: true
 
 theme:
