@@ -1,0 +1,153 @@
+"""Spiral limit cycles as rotating waves (`bpm.spiral_limit_cycle`).
+
+References, each independent of the rotating-wave solve:
+- long `simulate` runs that settle on the cycle (the nonlinear rollout with its gauge
+  row, not the linear law with a constant gain), measured with NumPy: the pitch from
+  the tilt's zero crossings, the hole-direction radius from the step chords
+  |ΔΘ0| = 2 r sin(ωh/2) of a circle sampled at h, the gauge force, the turning sense;
+  the wave's values are the h → 0 limit, reached at the scheme's third order;
+- the Hopf point of `critical_eta_pi` (the branch's start, a → 0);
+- central finite differences of the function itself for its implicit derivative.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from compile_count import count_compiles
+
+import bpm_jax as bpm
+
+# two BHAs, walk and flip of both signs; ideal stabilizers (zero clearance), no gravity
+CASES = {
+    "n2": dict(segments=(1.0, 1.0), rss_position=1 / 6, epsilon=0.1, clearance=0.0, walk=0.2, flip=0.1),
+    "n3": dict(segments=(1.0, 0.8, 1.2), rss_position=0.25, epsilon=0.2, clearance=0.0, walk=-0.15, flip=0.05),
+}
+TILT = 0.003
+
+
+def _period(x, h):
+    """Mean period from linearly interpolated crossings of x about its mean."""
+    x = x - x.mean()
+    i = np.where(x[:-1] * x[1:] < 0)[0]
+    t = i + x[i] / (x[i] - x[i + 1])
+    return 2 * (t[-1] - t[0]) / (len(t) - 1) * h
+
+
+def _below_onset(kw, frac=0.6):
+    p = bpm.Params(eta_pi=0.15, tilt_limit=TILT, **kw)
+    hp = bpm.critical_eta_pi(p)
+    assert hp.status_name() == "onset"
+    return p.replace(eta_pi=frac * float(hp.eta_pi)), hp
+
+
+def _measured(p, spu, pitch):
+    """Pitch, direction radius, gauge force and sense of the settled `simulate` run."""
+    h = 1 / spu
+    tr = bpm.simulate(p, jnp.zeros(2), 160.0, spu, initial_bit_inclination=jnp.array([1e-3, 0.0]))
+    w = 40 * spu
+    psi = np.asarray(tr.bit_tilt)[-w:]
+    chords = np.linalg.norm(np.diff(np.asarray(tr.hole_direction)[-w:], axis=0), axis=1)
+    radius = chords / (2 * np.sin(np.pi * h / pitch))
+    angle = np.unwrap(np.arctan2(psi[:, 1], psi[:, 0]))
+    gauge = np.linalg.norm(np.asarray(tr.gauge_force)[-w:], axis=1)
+    return dict(pitch=_period(psi[:, 0], h), radius=radius, gauge=gauge, tilt=np.linalg.norm(psi, axis=1),
+                sense=np.sign(angle[-1] - angle[0]))
+
+
+@pytest.fixture(scope="module")
+def waves():
+    """Per case: the parameters below onset, their Hopf point and the wave."""
+    out = {}
+    for name, kw in CASES.items():
+        p, hp = _below_onset(kw)
+        out[name] = (p, hp, bpm.spiral_limit_cycle(p))
+    return out
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_rotating_wave_is_the_cycle_simulate_settles_on(name, waves):
+    p, _, wave = waves[name]
+    assert wave.status_name() == "spiral" and bool(wave.converged)
+    assert float(wave.gauge_gain) > 0 and float(wave.residual) < 1e-10
+    sim = _measured(p, 50, float(wave.pitch))
+    # a saturated, circular spiral: |ψ| = ψ*, constant chords
+    np.testing.assert_allclose(sim["tilt"], TILT, rtol=1e-12)
+    assert np.ptp(sim["radius"]) < 1e-9 * sim["radius"].mean()
+    np.testing.assert_allclose(float(wave.tilt_amplitude), TILT)
+    # the wave at the scheme's error (measured at 50 steps per ℓ1: pitch 4e-6,
+    # radius 1e-5, gauge force 3e-5 relative)
+    np.testing.assert_allclose(sim["pitch"], float(wave.pitch), rtol=2e-5)
+    np.testing.assert_allclose(sim["radius"].mean(), float(wave.direction_amplitude), rtol=5e-5)
+    np.testing.assert_allclose(sim["gauge"].mean(), float(wave.gauge_force), rtol=1.5e-4)
+    assert sim["sense"] == float(wave.sense)
+    # the derived amplitudes: dogleg = ω · radius, spiral radius = radius / ω
+    om = 2 * np.pi / float(wave.pitch)
+    np.testing.assert_allclose(float(wave.omega), om, rtol=1e-14)
+    np.testing.assert_allclose(float(wave.curvature_amplitude), om * float(wave.direction_amplitude), rtol=1e-14)
+    np.testing.assert_allclose(float(wave.spiral_radius), float(wave.direction_amplitude) / om, rtol=1e-14)
+    if name == "n2":
+        # h → 0: the error of the 25-step run is 2³ = 8 times that of the 50-step one
+        # (measured 8.1), so the wave is the limit, not a nearby number
+        e25 = abs(_measured(p, 25, float(wave.pitch))["pitch"] / float(wave.pitch) - 1)
+        e50 = abs(sim["pitch"] / float(wave.pitch) - 1)
+        assert 6.0 < e25 / e50 < 10.0, (e25, e50)
+
+
+def test_both_senses_occur(waves):
+    # walk of either sign: the two BHAs spiral in opposite senses (each checked
+    # against its simulation above)
+    assert {name: float(w.sense) for name, (_, _, w) in waves.items()} == {"n2": -1.0, "n3": 1.0}
+
+
+def test_branch_starts_at_the_hopf_point(waves):
+    p, hp, _ = waves["n2"]
+    p = p.replace(eta_pi=(1 - 1e-7) * float(hp.eta_pi))
+    wave = bpm.spiral_limit_cycle(p, onset=hp)
+    assert 0 < float(wave.gauge_gain) < 1e-6
+    np.testing.assert_allclose(float(wave.omega), float(hp.omega), rtol=1e-8)
+    np.testing.assert_allclose(float(wave.onset), float(hp.eta_pi), rtol=1e-14)
+    above = bpm.spiral_limit_cycle(p.replace(eta_pi=1.1 * float(hp.eta_pi)))
+    assert above.status_name() == "above_onset" and np.isnan(float(above.pitch))
+
+
+def test_gradients_match_finite_differences(waves):
+    # (pitch, dogleg amplitude, gauge force) against (walk, flip, ηΠ, λ2 through a
+    # rebuilt Params): one Jacobian, central differences of the function itself
+    p, hp, _ = waves["n2"]
+
+    def f(x):
+        q = p.replace(walk=x[0], flip=x[1], eta_pi=x[2])
+        w = bpm.spiral_limit_cycle(q)
+        return jnp.stack([w.pitch, w.curvature_amplitude, w.gauge_force])
+
+    x0 = jnp.asarray([p.walk, p.flip, p.eta_pi], dtype=float)
+    J = np.asarray(jax.jacfwd(f)(x0))
+    e = 1e-5
+    fd = np.stack([(np.asarray(f(x0.at[k].add(e))) - np.asarray(f(x0.at[k].add(-e)))) / (2 * e) for k in range(3)],
+                  axis=1)
+    np.testing.assert_allclose(J, fd, rtol=1e-6, atol=1e-12)
+
+
+def test_vmap_and_no_recompile(waves):
+    p, hp, _ = waves["n2"]
+    etas = jnp.asarray([0.5, 0.6, 0.7]) * float(hp.eta_pi)
+    batch = jax.vmap(lambda e: bpm.spiral_limit_cycle(p.replace(eta_pi=e), onset=hp).pitch)(etas)
+    loop = [float(bpm.spiral_limit_cycle(p.replace(eta_pi=e), onset=hp).pitch) for e in etas]
+    np.testing.assert_allclose(np.asarray(batch), loop, rtol=1e-12)
+    # new values, same shapes: the onset search and the wave reuse their programs
+    with count_compiles() as c:
+        bpm.spiral_limit_cycle(p.replace(eta_pi=0.1, walk=0.25, tilt_limit=0.001))
+    assert c.compiles == 0
+
+
+def test_refuses_what_it_does_not_model():
+    kw = CASES["n2"]
+    with pytest.raises(ValueError, match="tilt limit"):
+        bpm.spiral_limit_cycle(bpm.Params(eta_pi=0.1, **kw))
+    with pytest.raises(ValueError, match="weight"):
+        bpm.spiral_limit_cycle(bpm.Params(eta_pi=0.1, tilt_limit=TILT, **{**kw, "weight": 1e-3}))
+    with pytest.raises(ValueError, match="ideal stabilizers"):
+        bpm.spiral_limit_cycle(bpm.Params(eta_pi=0.1, tilt_limit=TILT, **{**kw, "clearance": 1e-2}))
+    with pytest.raises(ValueError, match="steps"):
+        bpm.spiral_limit_cycle(bpm.Params(eta_pi=0.1, tilt_limit=TILT, **kw), steps=0)
