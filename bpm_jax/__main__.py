@@ -11,6 +11,9 @@
 - ``bpm-jax stability scenario.toml [--out DIR] [--contact C]``: onset curves
   ηΠ*(walk) and ηΠ*(flip) (or the scenario's ``[stability]`` curves); writes
   ``onset_curves.csv`` and ``onset_curves.png``.
+- ``bpm-jax limit-cycle scenario.toml [--out DIR]``: the spiral branch of rotating
+  waves (`bpm_jax.spiral_branch`) of the scenario's BHA and tilt limit, ηΠ from 0.3 to
+  0.99 ηΠ*; writes ``limit_cycle.csv`` and ``limit_cycle.png``.
 
 The scenario format is documented in `bpm_jax._scenario`.
 """
@@ -35,7 +38,8 @@ def _parser():
     d.add_argument("--quick", action="store_true", help="tiny sizes (a smoke test)")
     d.add_argument("--float32", action="store_true", help="run in float32 instead of float64")
     for name, text in (("run", "simulate a scenario file"), ("sweep", "run a scenario's [sweep] grid"),
-                       ("stability", "onset curves ηΠ* against bit walk and flip (or the [stability] table)")):
+                       ("stability", "onset curves ηΠ* against bit walk and flip (or the [stability] table)"),
+                       ("limit-cycle", "the spiral branch (rotating waves) of the scenario's BHA and tilt limit")):
         r = sub.add_parser(name, help=text)
         r.add_argument("scenario", help="scenario TOML file")
         r.add_argument("--out", default=None, help="output folder (default: the scenario's [output] dir)")
@@ -219,6 +223,54 @@ def _stability(sc, out: Path, contact=None) -> list[Path]:
     return written
 
 
+def _limit_cycle(sc, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from . import plot
+    from ._limit_cycle import spiral_branch
+
+    if sc.exact or sc.options.get("clearance_profile") is not None:
+        print("note: the rotating wave is computed in the angle variables with the scenario's fixed clearances")
+    if np.any(np.asarray(getattr(sc.rss, "forces", sc.rss)) != 0):
+        print("note: a rotating wave has no RSS force; the scenario's [rss] is not used here")
+    try:
+        br = spiral_branch(sc.params)
+    except ValueError as err:
+        raise SystemExit(f"bpm-jax limit-cycle: {err}") from None
+    rows = []
+    ell = None if sc.scales is None else float(sc.scales.length)
+    for k in range(len(br.eta_pi)):
+        row = dict(eta_pi=f"{float(br.eta_pi[k]):.10g}", status=str(br.status_name()[k]),
+                   pitch=f"{float(br.pitch[k]):.10g}", sense=f"{float(br.sense[k]):g}",
+                   gauge_gain=f"{float(br.gauge_gain[k]):.10g}", gauge_force=f"{float(br.gauge_force[k]):.10g}",
+                   tilt_amplitude=f"{float(br.tilt_amplitude[k]):.10g}",
+                   direction_amplitude=f"{float(br.direction_amplitude[k]):.10g}",
+                   curvature_amplitude=f"{float(br.curvature_amplitude[k]):.10g}",
+                   spiral_radius=f"{float(br.spiral_radius[k]):.10g}")
+        if ell is not None:
+            row.update(pitch_m=f"{float(br.pitch[k]) * ell:.6g}", spiral_radius_m=f"{float(br.spiral_radius[k]) * ell:.6g}",
+                       dogleg_deg_30m=f"{np.degrees(float(br.curvature_amplitude[k]) / ell) * 30:.6g}")
+        rows.append(row)
+    onset = float(br.onset[0])
+    head = (f"bpm_jax limit-cycle: {sc.title}; rotating waves below the onset ηΠ* = {onset:.10g} "
+            "(ideal stabilizers, no gravity, no RSS force; stability not computed)")
+    written = [_write_csv(out / "limit_cycle.csv", rows, head)]
+    at = float(np.asarray(sc.params.eta_pi))
+    fig = plot.limit_cycle(br, scales=sc.scales, mark=at)
+    fig.suptitle(sc.title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out / "limit_cycle.png", dpi=110)
+    plt.close(fig)
+    written.append(out / "limit_cycle.png")
+    print(f"{sc.title}: spiral branch below ηΠ* = {onset:.4g}, pitch {np.nanmin(br.pitch):.5g} to "
+          f"{np.nanmax(br.pitch):.5g} ℓ1 (the scenario's ηΠ = {at:.4g})")
+    return written
+
+
 def main(argv=None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
@@ -258,6 +310,8 @@ def main(argv=None) -> int:
             paths = _run(sc, out)
         elif args.command == "sweep":
             paths = _sweep(sc, out, args.quiet)
+        elif args.command == "limit-cycle":
+            paths = _limit_cycle(sc, out)
         else:
             paths = _stability(sc, out, args.contact)
     for p in paths:

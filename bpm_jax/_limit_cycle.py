@@ -40,7 +40,7 @@ from ._options import _check_int
 from ._params import Params, _values
 from ._stability import _E_PLUS, _delta, critical_eta_pi
 
-__all__ = ["RotatingWave", "spiral_limit_cycle", "WAVE_STATUS"]
+__all__ = ["RotatingWave", "spiral_limit_cycle", "spiral_branch", "WAVE_STATUS"]
 
 #: Meaning of `RotatingWave.status` (an integer index into this tuple).
 WAVE_STATUS = (
@@ -241,6 +241,31 @@ def spiral_limit_cycle(params: Params, *, steps: int = 16, iterations: int = 12,
     not rotating waves (gravity, a steering force, planar rippling): those need the
     shooting method of the limit-cycle roadmap; the function refuses them.
     """
+    steps, iterations = _check_wave(params, steps, iterations)
+    if onset is None:  # the branch's start only: no derivative flows through the search
+        onset = critical_eta_pi(jax.tree_util.tree_map(jax.lax.stop_gradient, params), "ideal")
+    hp = onset
+    return _wave(params, hp.eta_pi, hp.omega, steps=steps, iterations=iterations)
+
+
+def spiral_branch(params: Params, fractions: Any = None, *, steps: int = 16, iterations: int = 12) -> RotatingWave:
+    """The rotating-wave branch at ηΠ = `fractions` × ηΠ* (default 24 values from 0.3
+    to 0.99): one onset search, then `spiral_limit_cycle` vmapped over ηΠ. Returns a
+    `RotatingWave` whose fields have one value per fraction (`eta_pi` the ηΠ values),
+    e.g. for `bpm_jax.plot.limit_cycle` (amplitude and pitch against ηΠ)."""
+    fr = np.linspace(0.3, 0.99, 24) if fractions is None else np.asarray(fractions, dtype=float)
+    if fr.ndim != 1 or fr.size == 0 or not np.all(np.isfinite(fr)) or np.any(fr <= 0):
+        raise ValueError(f"fractions must be a non-empty 1-D array of positive numbers, got {fr!r}")
+    _check_wave(params, steps, iterations)
+    hp = critical_eta_pi(jax.tree_util.tree_map(jax.lax.stop_gradient, params), "ideal")
+    etas = jnp.asarray(fr, dtype=jnp.result_type(float)) * hp.eta_pi
+    return jax.vmap(lambda e: spiral_limit_cycle(params._replace_unchecked(eta_pi=e), steps=steps,
+                                                 iterations=iterations, onset=hp))(etas)
+
+
+def _check_wave(params: Params, steps, iterations):
+    """What the rotating wave assumes, refused with the reason where it fails
+    (concrete values only: traced ones pass)."""
     if not isinstance(params, Params):
         raise ValueError(f"params must be a bpm_jax.Params, got {type(params).__name__}")
     if not params.has_tilt_limit:
@@ -260,7 +285,4 @@ def spiral_limit_cycle(params: Params, *, steps: int = 16, iterations: int = 12,
                              "clearance the stabilizers' contact along the cycle is not modelled here yet")
     steps = _check_int("steps", steps, 1)
     iterations = _check_int("iterations", iterations, 1)
-    if onset is None:  # the branch's start only: no derivative flows through the search
-        onset = critical_eta_pi(jax.tree_util.tree_map(jax.lax.stop_gradient, params), "ideal")
-    hp = onset
-    return _wave(params, hp.eta_pi, hp.omega, steps=steps, iterations=iterations)
+    return steps, iterations

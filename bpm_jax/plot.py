@@ -13,7 +13,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["step_response", "stability_map", "well_path", "planning", "spiral", "lateral_deviation", "onset_curve"]
+__all__ = ["step_response", "stability_map", "well_path", "planning", "spiral", "lateral_deviation", "onset_curve",
+           "limit_cycle"]
 
 
 def _axes(ax, n, figsize, **kw):
@@ -314,4 +315,35 @@ def onset_curve(curves, *, ax=None, pitch: bool = True, labels: Sequence[str] | 
         a.set_xlabel(xlabel)
         a.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
+    return fig
+
+
+def limit_cycle(branch, *, ax=None, scales=None, mark: float | None = None):
+    """The spiral branch (bifurcation diagram): dogleg amplitude and pitch of the
+    rotating waves against ηΠ, from `bpm_jax.spiral_branch`; the onset ηΠ* (where the
+    amplitude is born, with a = 0) as a dashed line and `mark` (e.g. the scenario's
+    ηΠ) as a dotted one. With `scales` (`bpm_jax.Scales`) the dogleg is in °/30 m and
+    the pitch in metres, else in rad/ℓ1 and ℓ1. Only the rotating-wave branch is drawn
+    (its stability is not computed yet). `ax`: two Axes."""
+    eta = np.asarray(branch.eta_pi)
+    kap = np.asarray(branch.curvature_amplitude)
+    pitch = np.asarray(branch.pitch)
+    if scales is not None:
+        ell = float(scales.length)
+        kap, pitch = np.degrees(kap / ell) * 30.0, pitch * ell
+    fig, axes = _axes(ax, 2, (11, 4))
+    axes[0].plot(eta, kap, "o-", ms=3, label="rotating wave (saturated spiral)")
+    axes[1].plot(eta, pitch, "o-", ms=3)
+    onset = np.asarray(branch.onset).ravel()
+    for a in axes:
+        if onset.size and np.isfinite(onset[0]):
+            a.axvline(onset[0], ls="--", color="k", lw=0.8, label=f"onset ηΠ* = {onset[0]:.4g}")
+        if mark is not None:
+            a.axvline(mark, ls=":", color="C3", lw=1.0, label=f"ηΠ = {mark:.4g}")
+        a.set_xlabel("ηΠ")
+        a.grid(alpha=0.3)
+    axes[0].set_ylim(bottom=0)
+    axes[0].set_ylabel("dogleg amplitude [°/30 m]" if scales is not None else "dogleg amplitude [rad/ℓ1]")
+    axes[1].set_ylabel("pitch [m]" if scales is not None else "pitch [ℓ1]")
+    axes[0].legend(fontsize=8, loc="lower left")
     return fig

@@ -129,12 +129,15 @@ def test_gradients_match_finite_differences(waves):
     np.testing.assert_allclose(J, fd, rtol=1e-6, atol=1e-12)
 
 
-def test_vmap_and_no_recompile(waves):
+def test_branch_is_the_vmapped_wave_and_no_recompile(waves):
     p, hp, _ = waves["n2"]
-    etas = jnp.asarray([0.5, 0.6, 0.7]) * float(hp.eta_pi)
-    batch = jax.vmap(lambda e: bpm.spiral_limit_cycle(p.replace(eta_pi=e), onset=hp).pitch)(etas)
-    loop = [float(bpm.spiral_limit_cycle(p.replace(eta_pi=e), onset=hp).pitch) for e in etas]
-    np.testing.assert_allclose(np.asarray(batch), loop, rtol=1e-12)
+    br = bpm.spiral_branch(p)  # 24 fractions of ηΠ*, one vmapped program
+    np.testing.assert_allclose(np.asarray(br.eta_pi), np.linspace(0.3, 0.99, 24) * float(hp.eta_pi), rtol=1e-14)
+    for k in (0, 11, 23):
+        one = bpm.spiral_limit_cycle(p.replace(eta_pi=float(br.eta_pi[k])), onset=hp)
+        np.testing.assert_allclose(float(br.pitch[k]), float(one.pitch), rtol=1e-12)
+        np.testing.assert_allclose(float(br.spiral_radius[k]), float(one.spiral_radius), rtol=1e-12)
+    assert np.all(br.status_name() == "spiral")
     # new values, same shapes: the onset search and the wave reuse their programs
     with count_compiles() as c:
         bpm.spiral_limit_cycle(p.replace(eta_pi=0.1, walk=0.25, tilt_limit=0.001))
@@ -151,3 +154,27 @@ def test_refuses_what_it_does_not_model():
         bpm.spiral_limit_cycle(bpm.Params(eta_pi=0.1, tilt_limit=TILT, **{**kw, "clearance": 1e-2}))
     with pytest.raises(ValueError, match="steps"):
         bpm.spiral_limit_cycle(bpm.Params(eta_pi=0.1, tilt_limit=TILT, **kw), steps=0)
+
+
+def test_limit_cycle_command_writes_the_branch(tmp_path, capsys, waves):
+    import csv
+    from pathlib import Path
+
+    from bpm_jax.__main__ import main
+
+    scenario = Path(bpm.__file__).parent / "scenarios" / "spiraling.toml"
+    assert main(["limit-cycle", str(scenario), "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "no RSS force" in out  # the scenario's small RSS step is not used, and it says so
+    assert (tmp_path / "limit_cycle.png").stat().st_size > 1000
+    with open(tmp_path / "limit_cycle.csv") as fh:
+        assert "onset" in next(fh)
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 24 and {r["status"] for r in rows} == {"spiral"}
+    # the same branch from Python (the scenario is the benchmark BHA, walk 0.2, ψ* = 0.002)
+    p = bpm.Params(segments=(1.0, 1.0), rss_position=1 / 6, eta_pi=0.12, epsilon=0.1, walk=0.2, clearance=0.0,
+                   tilt_limit=0.002)
+    br = bpm.spiral_branch(p)
+    np.testing.assert_allclose([float(r["pitch"]) for r in rows], np.asarray(br.pitch), rtol=1e-9)
+    np.testing.assert_allclose([float(r["curvature_amplitude"]) for r in rows], np.asarray(br.curvature_amplitude),
+                               rtol=1e-9)
