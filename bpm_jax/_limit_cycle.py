@@ -33,12 +33,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._bha import bha_statics, contact_compliance
-from ._bit import bit_rate
 from ._implicit import implicit_root
 from ._options import _check_int
 from ._params import Params, _values
-from ._stability import _E_PLUS, _delta, critical_eta_pi
+from ._stability import _E_PLUS, _delta, _law_matrix, critical_eta_pi
 
 __all__ = ["RotatingWave", "spiral_limit_cycle", "spiral_branch", "WAVE_STATUS"]
 
@@ -97,44 +95,12 @@ class RotatingWave(NamedTuple):
         return self.spiral_radius * scales.length
 
 
-def _saturated_law(params: Params, chords, w, a):
-    """The linearised bit law of an isotropic BHA (ideal stabilizers, no gravity)
-    whose gauge adds the constant gain `a`: returns (dθ0/dξ, Θ0), linear in
-    (chords, w). ``ψ = (ηΠ R(−ϖ) + a)⁻¹ F0`` with ``ηΠ R(−ϖ) + a = α + βJ``."""
-    dt = chords.dtype
-    m = params.n_nonideal
-    zr = jnp.zeros((2,), dtype=dt)
-    g = chords - w[None, :]
-    fc = jnp.zeros((m, 2), dtype=dt)
-    if m:  # stabilizers of zero clearance: held at the hole centre
-        free = bha_statics(params.segments, g, zr, params.rss_position, zr, fc)
-        fc = -jnp.linalg.solve(jnp.asarray(contact_compliance(params.segments), dtype=dt), free.deflection)
-    r = bha_statics(params.segments, g, zr, params.rss_position, zr, fc)
-    rate = bit_rate(r.bit_moment, params.eta_pi, params.epsilon, params.flip)
-    alpha = params.eta_pi * jnp.cos(params.walk) + a
-    beta = -params.eta_pi * jnp.sin(params.walk)
-    F = r.bit_force
-    JF = jnp.stack([-F[1], F[0]])
-    psi = (alpha * F - beta * JF) / (alpha ** 2 + beta ** 2)
-    return rate, w - psi
-
-
-def _wave_law_matrix(params: Params, a):
-    """`_saturated_law` as one real matrix (4, 2n + 2), exact since the law is linear."""
-    n = params.n_stabilizers
-    dt = jnp.result_type(float)
-
-    def f(z):
-        rate, direction = _saturated_law(params, z[:2 * n].reshape(n, 2), z[2 * n:], a)
-        return jnp.concatenate([rate, direction])
-
-    return jax.jacfwd(f)(jnp.zeros(2 * n + 2, dt))
-
-
 def _whirl_block(params: Params, x):
     """``e₊ᴴ Δ(iω; a) e₊`` (2 × 2 complex, on the forward-whirl components (V, W) of
     the hole and bit directions) at ``x = (ω, a)``, ω signed (ω < 0: the backward whirl)."""
-    law = _wave_law_matrix(params, x[1])
+    # ideal stabilizers (held at the centre), no gravity: the isotropic linear law
+    law = _law_matrix(params._replace_unchecked(weight=jnp.zeros_like(params.weight)), "ideal", 0.0, None,
+                      gauge_gain=x[1])
     D = _delta(law, params.segments, 1j * x[0])
     E = jnp.asarray(_E_PLUS, D.dtype)
     return E.conj().T @ D @ E
@@ -173,8 +139,8 @@ def _wave(params: Params, eta_star, omega_star, *, steps, iterations):
     def newton(p, x):
         def body(_, c):
             x, step, J = c
-            J = jax.jacfwd(lambda z: _wave_residual(p, z))(x)
-            step = jnp.linalg.solve(J, _wave_residual(p, x))
+            J, r = jax.jacfwd(lambda z: (lambda v: (v, v))(_wave_residual(p, z)), has_aux=True)(x)
+            step = jnp.linalg.solve(J, r)
             ok = jnp.all(jnp.isfinite(step))
             return jnp.where(ok, x - step, x), jnp.where(ok, step, jnp.inf), J
 
@@ -232,7 +198,8 @@ def spiral_limit_cycle(params: Params, *, steps: int = 16, iterations: int = 12,
     parameters, to skip its search (e.g. inside a vmap over ηΠ only); by default it
     is computed.
 
-    A traced clearance is not checked: the stabilizers are held at the hole centre.
+    Traced values are not checked: the wave holds the stabilizers at the hole centre and
+    leaves gravity out whatever the clearance and weight.
 
     Jittable and vmappable over every traced parameter (ηΠ, ε, Δ, walk, flip, ψ*);
     differentiable by the implicit function theorem at the root, so d(pitch)/d(walk)

@@ -185,7 +185,7 @@ def _characteristic_jit(params, s, contact, inclination, tangent, segs):
     return _delta(law, params.segments if segs is None else segs, s)
 
 
-def _law_matrix(params, contact, inclination, tangent, segments=None):
+def _law_matrix(params, contact, inclination, tangent, segments=None, gauge_gain=None):
     """The linearised bit law as one real matrix ``L`` (4, 2n + 2): ``(dθ0/dξ, Θ0) =
     L (chords, w)`` (`_linear_law` is linear, so this is exact and its complex
     extension is the same matrix)."""
@@ -194,7 +194,7 @@ def _law_matrix(params, contact, inclination, tangent, segments=None):
 
     def f(z):
         rate, direction = _linear_law(params, z[:2 * n].reshape(n, 2), z[2 * n:], contact, inclination, tangent,
-                                      segments)
+                                      segments, gauge_gain)
         return jnp.concatenate([rate, direction])
 
     return jax.jacfwd(f)(jnp.zeros(2 * n + 2, dt))
@@ -219,7 +219,7 @@ def _delta(law, segments, s):
     return jnp.concatenate([top, bottom], axis=0)
 
 
-def _linear_law(params, chords, w, contact, inclination, tangent, segments=None):
+def _linear_law(params, chords, w, contact, inclination, tangent, segments=None, gauge_gain=None):
     """Linearised bit law for chord-mean perturbations `chords` (n, 2) and bit
     perturbation `w` (2,): returns (dθ0/dξ, Θ0), both linear in the inputs.
 
@@ -227,6 +227,10 @@ def _linear_law(params, chords, w, contact, inclination, tangent, segments=None)
     (stabilizer offsets δ, then the tilt ψ for a tilt-limit row): held at the
     centre (``"ideal"``), force-free (``"free"``), or through the steady contact
     `tangent` (``"steady"``, `contact_tangent`).
+
+    `gauge_gain` a (`bpm_jax._limit_cycle`): a saturated gauge whose reaction is the
+    constant gain G = aψ, so the cutters' law is ``(ηΠ R(−ϖ) + a) ψ = F0``; ``None``
+    (default) is the law without it.
     """
     m = params.n_nonideal
     dt = chords.dtype
@@ -253,7 +257,14 @@ def _linear_law(params, chords, w, contact, inclination, tangent, segments=None)
     r = bha_statics(segments, g, zr, params.rss_position, load, fc)
     # the bit law of the simulator; the cutters carry F0 + F_g when the gauge is loaded
     rate = bit_rate(r.bit_moment, params.eta_pi, params.epsilon, params.flip)
-    return rate, hole_direction(w, r.bit_force + f_gauge, params.eta_pi, params.walk)
+    if gauge_gain is None:
+        return rate, hole_direction(w, r.bit_force + f_gauge, params.eta_pi, params.walk)
+    # ψ = (α + βJ)⁻¹ F0 = (α F0 − β J F0)/(α² + β²), ηΠ R(−ϖ) + a = α + βJ
+    alpha = params.eta_pi * jnp.cos(params.walk) + gauge_gain
+    beta = -params.eta_pi * jnp.sin(params.walk)
+    F = r.bit_force + f_gauge
+    JF = jnp.stack([-F[1], F[0]])
+    return rate, w - (alpha * F - beta * JF) / (alpha ** 2 + beta ** 2)
 
 
 def _det(params, s, contact, inclination, tangent=None, segments=None):
