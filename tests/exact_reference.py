@@ -4,6 +4,8 @@ Test helper, written from the documentation only (README "Model", "Exact 3D
 kinematics", "Physical units, well path and surveys", "Numerics"; the public
 docstrings of ``simulate``, ``simulate_exact``, ``ExactTrajectory``, ``Params``;
 the seed thesis and ``shared/MODEL-NOTES.md``), not from the simulator's code.
+Those README sections now live in ``docs/`` (model.md, beyond-model-d.md,
+units.md, numerics.md).
 Only ideal stabilizers: the single-stabilizer BHA ``segments=(1,)`` or any BHA
 whose non-ideal stabilizers have zero clearance (held at the hole centre).
 
@@ -113,7 +115,7 @@ def beam_matrix(segments, rss_position):
 def steady_curvature_angles(segments, rss_position, eta_pi, epsilon, walk, flip, force):
     """Steady curvature of the linear (angle) model from `beam_matrix`, complex form.
 
-    Θ0 = κξ, θ0 = Θ0 + ψ, ⟨Θ⟩_(k) = Θ0 − κ(s̃_{k−1} + s̃_k)/2 (README "Steady curvature").
+    Θ0 = κξ, θ0 = Θ0 + ψ, ⟨Θ⟩_(k) = Θ0 − κ(s̃_{k−1} + s̃_k)/2 (docs/model.md "Steady curvature").
     """
     M = beam_matrix(segments, rss_position)
     lam_k = np.asarray(segments, float)

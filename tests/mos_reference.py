@@ -2,7 +2,8 @@
 
 Test helper, written from the specification only (seed thesis, model D, chapters
 2–3; ``shared/MODEL-NOTES.md``; README "Model", "Bit-tilt saturation",
-"Numerics"), not from the simulator's code. It shares no code with ``bpm_jax``
+"Numerics", sections that now live in ``docs/``: model.md, beyond-model-d.md,
+numerics.md), not from the simulator's code. It shares no code with ``bpm_jax``
 nor with ``tests/reference_dde.py`` (whose conventions it follows).
 
 Scaled units (seed §2.4.3): lengths / ℓ1, forces / F* (F* = 3EI/ℓ1²), moments /

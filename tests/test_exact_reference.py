@@ -112,7 +112,7 @@ def _errors(sim, ref):
 # ---------------------------------------------------------------- the reference itself
 
 def test_reference_statics_match_documented_closed_forms():
-    """The reference's beam (README "Model") reproduces the README's steady curvature
+    """The reference's beam (docs/model.md) reproduces the documented steady curvature
     of the one-stabilizer BHA and the seed's closed forms for two stabilizers."""
     D = 1 / 6
     bm, bf = D * (2 - D) * (1 - D) / 2, (3 * D**2 - D**3) / 2 - 1
@@ -254,7 +254,7 @@ def test_position_convergence_with_rss_force():
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "known limitation (README 'Exact 3D kinematics'): with an RSS force the position converges at "
+    "known limitation (docs/beyond-model-d.md 'Exact 3D kinematics'): with an RSS force the position converges at "
     "second order against the reference and in self-convergence; third order is the target"))
 def test_position_convergence_with_rss_force_is_third_order():
     errs, self_diffs = _convergence("inclined_azimuth")

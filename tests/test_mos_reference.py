@@ -2,7 +2,7 @@
 (tests/mos_reference.py) for BHAs with NON-IDEAL stabilizers.
 
 The reference re-derives model D from the seed thesis, MODEL-NOTES and the
-README's model sections (scaled units: lengths / ℓ1, forces / (3EI/ℓ1²)): the
+model's documentation, now docs/model.md (scaled units: lengths / ℓ1, forces / (3EI/ℓ1²)): the
 beam statics are solved numerically as a piecewise-cubic boundary-value problem
 (not the closed-form Green's functions), the Signorini contact of the n − 1
 non-ideal stabilizers by Newton on the active set (the set from a primal
@@ -18,8 +18,8 @@ wall; ψ = θ0 − Θ0; gravity loads plane 2 with −w̃ sin⟨Θ⟩_(1).
 Every case is checked to switch in the reference (stabilizers touch AND leave
 the wall; the tilt row saturates and releases where the case says so). The
 simulator runs at a fixed grid (`kinematics="angles"`); its contact switches
-fall between grid points, so errors are set by the switch kinks (README
-"Numerics": first to third order). Tolerances are ~3–5× the errors measured on
+fall between grid points, so errors are set by the switch kinks (docs/numerics.md
+"Convergence": first to third order). Tolerances are ~3–5× the errors measured on
 2026-12-16 (stated per case); the comparison uses grid points every 0.2.
 
 Budget: four compiled shapes (n = 2 at three grids, n = 3 with a tilt limit,
@@ -271,7 +271,7 @@ def test_self_convergence_of_simulate():
     orders = [math.log2(errs[i] / errs[i + 1]) for i in range(2)]
     print("errors", errs, "orders", orders)
     # measured 2026-12-16: 8.4e-6, 3.3e-6, 2.0e-7 (orders 1.35 and 4.0: irregular, as
-    # unlocated switches make it; README "Numerics")
+    # unlocated switches make it; docs/numerics.md)
     assert errs[0] > errs[1] > errs[2]
     assert min(orders) > 1.0
     assert errs[2] < 6e-7

@@ -33,7 +33,7 @@ INC0 = 0.3
 # Observed max abs differences (every 10th grid point, ξ > 0; run with -s to print
 # them): 4.1e-8 / 3.6e-8 for the two ηΠ = 0.5 cases, 9.5e-7 for ηΠ = 0.2 (3rd-order
 # convergence verified separately: the error falls ~7.6x per halving of h). The
-# README quotes these tolerances.
+# docs/validation.md quotes these tolerances.
 CASES = [
     pytest.param(0.5, 0.0, 0.0, 0.0, 1e-7, id="etapi0.5-planes-identical"),
     pytest.param(0.5, 0.2, -0.1, 2.45e-3, 1e-7, id="etapi0.5-walk-flip-weight"),

@@ -89,7 +89,7 @@ def test_chords_stay_window_means_of_the_history():
 
 # -- steady curvature ---------------------------------------------------------------------
 def steady_curvature_one_stabilizer(F, delta, eta_pi, eps, walk, flip):
-    """Closed form for n = 1 (λ = 1), complex notation v = v2 + i v3 (README §Steady curvature)."""
+    """Closed form for n = 1 (λ = 1), complex notation v = v2 + i v3 (docs/model.md, "Steady curvature")."""
     bm = delta * (2 - delta) * (1 - delta) / 2
     bf = (3 * delta**2 - delta**3) / 2 - 1
     ew, ef = np.exp(1j * walk), np.exp(1j * flip)
