@@ -243,8 +243,9 @@ def _limit_cycle(sc, out: Path) -> list[Path]:
         raise SystemExit(f"bpm-jax limit-cycle: {err}") from None
     rows = []
     ell = None if sc.scales is None else float(sc.scales.length)
+    names = br.status_name()
     for k in range(len(br.eta_pi)):
-        row = dict(eta_pi=f"{float(br.eta_pi[k]):.10g}", status=str(br.status_name()[k]),
+        row = dict(eta_pi=f"{float(br.eta_pi[k]):.10g}", status=str(names[k]),
                    pitch=f"{float(br.pitch[k]):.10g}", sense=f"{float(br.sense[k]):g}",
                    gauge_gain=f"{float(br.gauge_gain[k]):.10g}", gauge_force=f"{float(br.gauge_force[k]):.10g}",
                    tilt_amplitude=f"{float(br.tilt_amplitude[k]):.10g}",
