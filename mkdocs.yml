@@ -22,6 +22,7 @@ nav:
   - Sweeps: sweeps.md
   - Gradients, planning and calibration: gradients.md
   - Units and surveys: units.md
+  - Field units, BHA decks and survey formats: field.md
   - CLI and scenario files:
       - Commands and outputs: cli.md
       - Scenario keys: scenario-keys.md

@@ -15,6 +15,11 @@
   waves (`bpm_jax.spiral_branch`) of the scenario's BHA and tilt limit, ηΠ from 0.3 to
   0.99 ηΠ*; writes ``limit_cycle.csv`` and ``limit_cycle.png``.
 
+- ``bpm-jax tendency bha.toml [--out DIR] [--units us|si]``: the steady build and walk
+  tendency of a BHA deck (`bpm_jax._deck`) against WOB, RSS force and near-bit
+  stabilizer gauge, with the side force at the bit and each stabilizer; prints the
+  table and writes ``tendency.csv`` and ``tendency.png``.
+
 The scenario format is documented in `bpm_jax._scenario`.
 """
 
@@ -52,7 +57,60 @@ def _parser():
             r.add_argument("--cpu-devices", type=int, default=os.cpu_count() or 1,
                            help="on a CPU, split it into this many JAX devices so the sweep's shards run on "
                                 "every core (default: the core count; ignored if XLA_FLAGS already sets it)")
+    t = sub.add_parser("tendency", help="build and walk tendency of a BHA deck against WOB, RSS force and gauge")
+    t.add_argument("deck", help="BHA deck TOML file (components from the bit up)")
+    t.add_argument("--out", default="bpm_tendency", help="output folder (default: bpm_tendency)")
+    t.add_argument("--units", choices=("us", "si"), default="us", help="force and gauge units (default: us)")
+    t.add_argument("--float32", action="store_true", help="compute in float32 instead of float64")
     return parser
+
+
+def _tendency(args) -> list[Path]:
+    import warnings
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from ._deck import BhaDeckWarning, DeckError, load_deck, reduce_deck
+    from ._tendency import plot_tendency, tendency_columns
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", BhaDeckWarning)
+        deck = load_deck(args.deck)
+        red = reduce_deck(deck)
+    for w in caught:
+        print(f"warning: {w.message}")
+    for note in red.notes:
+        print(f"note: {note}")
+    try:
+        cols = tendency_columns(deck, units=args.units)
+    except DeckError as e:
+        raise SystemExit(f"bpm-jax tendency: {args.deck}: {e}") from None
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    names = list(cols)
+    fmt = lambda v: v if isinstance(v, str) else f"{v:.6g}"  # noqa: E731
+    rows = [{k: fmt(cols[k][j].item()) for k in names} for j in range(len(cols["sweep"]))]
+    head = (f"bpm_jax tendency: {deck.title}; steady build/walk from steady_state at "
+            f"{deck.drilling.get('inclination_deg', 0.0):g}° inclination; EI {red.flexural_stiffness:.6g} N·m² "
+            f"(variation {red.ei_variation:.3g}), buoyed weight {red.distributed_weight:.6g} N/m")
+    written = [_write_csv(out / "tendency.csv", rows, head)]
+    widths = {k: max(len(k), *(len(r[k]) for r in rows)) for k in names}
+    print(deck.title)
+    print("  ".join(k.rjust(widths[k]) for k in names))
+    for r in rows:
+        print("  ".join(r[k].rjust(widths[k]) for k in names))
+    fig = plot_tendency(cols, title=deck.title)
+    fig.savefig(out / "tendency.png", dpi=110)
+    plt.close(fig)
+    written.append(out / "tendency.png")
+    bad = float(np.max(cols["residual"]))
+    if bad > 1e-6:
+        print(f"warning: steady-state residual up to {bad:.2e}")
+    return written
 
 
 def _run(sc, out: Path) -> list[Path]:
@@ -285,7 +343,17 @@ def main(argv=None) -> int:
                                    f" --xla_force_host_platform_device_count={args.cpu_devices}").strip()
     import jax
 
-    if args.command == "demo":
+    if args.command == "tendency":
+        if not args.float32:
+            jax.config.update("jax_enable_x64", True)
+        from ._deck import DeckError
+
+        try:
+            paths = _tendency(args)
+        except DeckError as e:
+            print(f"bpm-jax tendency: {e}", file=sys.stderr)
+            return 2
+    elif args.command == "demo":
         if not args.float32:
             jax.config.update("jax_enable_x64", True)
         from ._demo import run_demo

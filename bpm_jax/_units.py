@@ -22,7 +22,9 @@ weight on bit is W = H1 d1 (total weight on bit minus the bluntness term G1). Th
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
@@ -37,9 +39,243 @@ if TYPE_CHECKING:  # annotations only (`bpm_jax._typing`)
     from ._typing import ArrayLike
 
 
-__all__ = ["Scales", "ScaledSetup", "from_physical", "FieldTrajectory", "to_field"]
+__all__ = ["Scales", "ScaledSetup", "from_physical", "FieldTrajectory", "to_field", "convert", "to_si", "unit_dimension",
+           "UNITS", "UnitSystem", "Quantity", "parse_quantity"]
 
 _DEG = 180.0 / math.pi
+
+
+# -- units: exact conversions, SI and US oilfield ---------------------------------------
+#: Exact definitions (NIST SP 811; the international foot and pound of 1959).
+FOOT = 0.3048  # m
+INCH = 0.0254  # m
+POUND = 0.45359237  # kg
+STANDARD_GRAVITY = 9.80665  # m/s²
+POUND_FORCE = POUND * STANDARD_GRAVITY  # N (= 4.4482216152605 N)
+US_GALLON = 231.0 * INCH**3  # m³ (= 3.785411784 L)
+
+# dimension → SI unit of the dimension (what `to_si` returns)
+_SI_UNIT = {"length": "m", "force": "N", "moment": "N·m", "stiffness": "N·m²", "force/length": "N/m",
+            "curvature": "rad/m", "density": "kg/m³", "pressure": "Pa", "angle": "rad"}
+_RAD_PER_DEG = math.pi / 180.0
+# canonical unit → (dimension, value of one unit in the dimension's SI unit)
+_UNITS: dict[str, tuple[str, float]] = {
+    "m": ("length", 1.0), "mm": ("length", 1e-3), "cm": ("length", 1e-2), "km": ("length", 1e3),
+    "ft": ("length", FOOT), "in": ("length", INCH),
+    "N": ("force", 1.0), "kN": ("force", 1e3), "lbf": ("force", POUND_FORCE), "klbf": ("force", 1e3 * POUND_FORCE),
+    "N·m": ("moment", 1.0), "kN·m": ("moment", 1e3), "ft·lbf": ("moment", FOOT * POUND_FORCE),
+    "kft·lbf": ("moment", 1e3 * FOOT * POUND_FORCE), "in·lbf": ("moment", INCH * POUND_FORCE),
+    "N·m²": ("stiffness", 1.0), "kN·m²": ("stiffness", 1e3), "MN·m²": ("stiffness", 1e6),
+    "lbf·in²": ("stiffness", POUND_FORCE * INCH**2), "lbf·ft²": ("stiffness", POUND_FORCE * FOOT**2),
+    "N/m": ("force/length", 1.0), "kN/m": ("force/length", 1e3), "lbf/ft": ("force/length", POUND_FORCE / FOOT),
+    "lbf/in": ("force/length", POUND_FORCE / INCH),
+    "rad/m": ("curvature", 1.0), "°/m": ("curvature", _RAD_PER_DEG), "°/10m": ("curvature", _RAD_PER_DEG / 10.0),
+    "°/30m": ("curvature", _RAD_PER_DEG / 30.0), "°/100ft": ("curvature", _RAD_PER_DEG / (100.0 * FOOT)),
+    "°/ft": ("curvature", _RAD_PER_DEG / FOOT),
+    "kg/m³": ("density", 1.0), "g/cm³": ("density", 1e3), "sg": ("density", 1e3),
+    "ppg": ("density", POUND / US_GALLON), "lb/ft³": ("density", POUND / FOOT**3),
+    "Pa": ("pressure", 1.0), "kPa": ("pressure", 1e3), "MPa": ("pressure", 1e6), "GPa": ("pressure", 1e9),
+    "psi": ("pressure", POUND_FORCE / INCH**2), "ksi": ("pressure", 1e3 * POUND_FORCE / INCH**2),
+    "Mpsi": ("pressure", 1e6 * POUND_FORCE / INCH**2),
+    "°": ("angle", _RAD_PER_DEG), "rad": ("angle", 1.0),
+}
+_ALIASES = {"lbf·ft": "ft·lbf", "klbf·ft": "kft·lbf", "lbf·in": "in·lbf", "lb/gal": "ppg", "kn·m": "kN·m",
+            "n·m": "N·m", "nm": "N·m", "knm": "kN·m", "ft·klbf": "kft·lbf", "in²·lbf": "lbf·in²",
+            "°/100'": "°/100ft", "°/30": "°/30m", "pcf": "lb/ft³", "kg/l": "g/cm³", "sgu": "sg",
+            "meter": "m", "metre": "m", "meters": "m", "metres": "m", "feet": "ft", "foot": "ft", "inch": "in",
+            "inches": "in", "°/100feet": "°/100ft"}
+
+
+def _normal(unit: str) -> str:
+    """A unit string in the table's spelling (spaces dropped, ``*``/``-``/``.``/``⋅``
+    as ``·``, ``^2``/``2`` as ``²``, ``deg`` as ``°``), before the case-blind look-up."""
+    u = unit.strip().replace(" ", "")
+    u = re.sub(r"(?i)deg(?:rees?|a)?", "°", u)
+    u = re.sub(r"(?<=[A-Za-z°²³])[*.\-⋅](?=[A-Za-z])", "·", u)
+    u = u.replace("^2", "²").replace("^3", "³")
+    u = re.sub(r"(?<=[a-zA-Z])2\b", "²", u)
+    u = re.sub(r"(?<=[a-zA-Z])3\b", "³", u)
+    u = re.sub(r"(?i)\blbs\b", "lb", u)
+    return u
+
+
+_LOOKUP = {k.lower(): k for k in _UNITS} | {k.lower(): v for k, v in _ALIASES.items()}
+
+
+def _unit(unit: str) -> tuple[str, str, float]:
+    """(canonical name, dimension, SI factor) of `unit`, or `ValueError` naming it."""
+    if not isinstance(unit, str):
+        raise ValueError(f"a unit must be a string such as 'ft' or 'klbf', got {unit!r}")
+    key = _LOOKUP.get(_normal(unit).lower())
+    if key is None:
+        known = ", ".join(_UNITS)
+        raise ValueError(f"unknown unit {unit!r}; known units: {known}")
+    return (key, *_UNITS[key])
+
+
+def unit_dimension(unit: str) -> str:
+    """The dimension of `unit` (``"length"``, ``"force"``, ``"moment"``, ``"stiffness"``,
+    ``"force/length"``, ``"curvature"``, ``"density"``, ``"pressure"`` or ``"angle"``)."""
+    return _unit(unit)[1]
+
+
+def convert(value: ArrayLike, unit: str, to: str) -> Any:
+    """`value` in `unit` expressed in the unit `to` (same dimension).
+
+    A multiplication by an exact factor (1 ft = 0.3048 m, 1 in = 0.0254 m,
+    1 lbf = 0.45359237 kg × 9.80665 m/s² = 4.4482216152605 N, 1 US gal = 231 in³),
+    so it works on NumPy and JAX arrays and under `jit` and `grad`. Units are
+    strings such as ``"m"``, ``"ft"``, ``"in"``, ``"kN"``, ``"klbf"``,
+    ``"ft·lbf"`` (also ``"ft-lbf"``, ``"lbf*ft"``), ``"lbf·in²"``, ``"lbf/ft"``,
+    ``"°/30m"``, ``"°/100ft"``, ``"°/10m"``, ``"ppg"``, ``"psi"``; spaces, case and
+    ``deg`` for ``°`` do not matter. The whole table is `UNITS`.
+
+    Raises `ValueError` for an unknown unit or units of different dimensions.
+    """
+    a, da, fa = _unit(unit)
+    b, db, fb = _unit(to)
+    if da != db:
+        raise ValueError(f"cannot convert {a} ({da}) to {b} ({db})")
+    if a == b:
+        return value
+    return value * (fa / fb)
+
+
+def to_si(value: ArrayLike, unit: str) -> Any:
+    """`value` in `unit` converted to the SI unit of its dimension (m, N, N·m, N·m², N/m,
+    rad/m, kg/m³, Pa, rad)."""
+    _, dim, f = _unit(unit)
+    return value * f if f != 1.0 else value
+
+
+#: Every unit `convert` knows: name → (dimension, size in the dimension's SI unit).
+UNITS: dict[str, tuple[str, float]] = dict(_UNITS)
+
+
+class UnitSystem(NamedTuple):
+    """Which unit each kind of output is given in (strings that `convert` knows).
+
+    - `length`: depths and positions (MD, TVD, north, east).
+    - `diameter`: diameters, clearances and stabilizer offsets.
+    - `force`: forces (WOB, RSS force, side forces).
+    - `moment`: moments.
+    - `dls`: curvatures: build, walk, turn and dogleg severity.
+    - `stiffness`: EI; `weight_per_length`: buoyed weight per length;
+      `density`: mud and material densities; `pressure`: Young's modulus.
+
+    `UnitSystem.si()` is m, m, kN, kN·m, °/30m, N·m², N/m, kg/m³, Pa;
+    `UnitSystem.us()` (US oilfield) is ft, in, klbf, ft·lbf, °/100ft, lbf·in²,
+    lbf/ft, ppg, psi. Change single entries with ``_replace`` or
+    ``UnitSystem.of("us", dls="°/30m")``.
+    """
+
+    length: str = "m"
+    diameter: str = "m"
+    force: str = "kN"
+    moment: str = "kN·m"
+    dls: str = "°/30m"
+    stiffness: str = "N·m²"
+    weight_per_length: str = "N/m"
+    density: str = "kg/m³"
+    pressure: str = "Pa"
+
+    @classmethod
+    def si(cls) -> UnitSystem:
+        """SI (the package's default): m, m, kN, kN·m, °/30m, N·m², N/m, kg/m³, Pa."""
+        return cls()
+
+    @classmethod
+    def us(cls) -> UnitSystem:
+        """US oilfield: ft, in, klbf, ft·lbf, °/100ft, lbf·in², lbf/ft, ppg, psi."""
+        return cls("ft", "in", "klbf", "ft·lbf", "°/100ft", "lbf·in²", "lbf/ft", "ppg", "psi")
+
+    @classmethod
+    def of(cls, units: str | UnitSystem | None = None, **overrides: str) -> UnitSystem:
+        """A `UnitSystem` from ``"si"``, ``"us"`` (also ``"field"``, ``"oilfield"``), an
+        existing system or ``None`` (SI), with single entries overridden. Every entry
+        is checked: an unknown unit or one of the wrong dimension raises `ValueError`
+        naming the entry."""
+        if units is None:
+            base = cls.si()
+        elif isinstance(units, UnitSystem):
+            base = units
+        elif isinstance(units, str) and units.strip().lower() in ("si", "metric"):
+            base = cls.si()
+        elif isinstance(units, str) and units.strip().lower() in ("us", "field", "oilfield", "us oilfield"):
+            base = cls.us()
+        else:
+            raise ValueError(f"units: expected 'si', 'us' or a UnitSystem, got {units!r}")
+        for k in overrides:
+            if k not in cls._fields:
+                raise ValueError(f"UnitSystem has no entry {k!r}; entries: {', '.join(cls._fields)}")
+        out = base._replace(**overrides)
+        for name, u in zip(cls._fields, out):
+            dim = _unit(u)[1]
+            if dim != _SYSTEM_DIMENSION[name]:
+                raise ValueError(f"UnitSystem {name} = {u!r} is a unit of {dim}, not of {_SYSTEM_DIMENSION[name]}")
+        return out
+
+
+_SYSTEM_DIMENSION = dict(length="length", diameter="length", force="force", moment="moment", dls="curvature",
+                         stiffness="stiffness", weight_per_length="force/length", density="density",
+                         pressure="pressure")
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Quantity:
+    """A number (or array) with its unit, for any argument of `from_physical`.
+
+    ``Quantity(25.0, "klbf")`` for the weight on bit, ``Quantity((12.0, 30.0), "ft")``
+    for stabilizer positions. `from_physical` converts it to the unit that
+    argument's name or docstring states and refuses a unit of the wrong dimension.
+    A pytree whose leaf is `value` (the unit is static), so it passes `jit`.
+    """
+
+    value: Any
+    unit: str = field(metadata=dict(static=True))
+
+    def __post_init__(self):
+        _unit(self.unit)
+
+    def to(self, unit: str) -> Any:
+        """The value in `unit`."""
+        v = self.value
+        if isinstance(v, (list, tuple)):
+            v = np.asarray(v, dtype=float)
+        return convert(v, self.unit, unit)
+
+
+def parse_quantity(text: str) -> Quantity:
+    """``"8.5 in"``, ``"25 klbf"``, ``"3.5°/100ft"`` → `Quantity` (number, then unit)."""
+    m = re.fullmatch(r"\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(.+?)\s*", text)
+    if not m:
+        raise ValueError(f"{text!r} is not a number followed by a unit (e.g. '8.5 in')")
+    return Quantity(float(m.group(1)), m.group(2))
+
+
+# argument of `from_physical` → the unit its plain numbers are in
+_PHYSICAL_UNITS = {
+    "segment_lengths": "m", "stabilizer_positions": "m", "rss_pad_distance": "m", "flexural_stiffness": "N·m²",
+    "weight_on_bit": "N", "distributed_weight": "N/m", "clearance": "m", "walk_deg": "°", "flip_deg": "°",
+    "rss_limit_kn": "kN", "rss_force_kn": "kN", "tilt_limit_deg": "°", "gauge_length": "m", "gauge_clearance": "m",
+}
+
+
+def _from_quantities(kw: dict) -> dict:
+    """`from_physical`'s arguments with every `Quantity` converted to the argument's unit."""
+    out = {}
+    for k, v in kw.items():
+        if isinstance(v, Quantity):
+            if k not in _PHYSICAL_UNITS:
+                raise ValueError(f"{k} takes no Quantity (give its plain numbers as documented)")
+            target = _PHYSICAL_UNITS[k]
+            try:
+                v = v.to(target)
+            except ValueError as e:
+                raise ValueError(f"{k}: {e}") from None
+        out[k] = v
+    return out
 
 
 class Scales(NamedTuple):
@@ -102,6 +338,35 @@ class Scales(NamedTuple):
     def curvature_from_dls(self, dls, course_length=COURSE_LENGTH):
         """Degrees per `course_length` metres (°/30 m) → scaled curvature [rad per ℓ1]."""
         return _float(dls) * self.length / (course_length * _DEG)
+
+    def length_to(self, x, unit="m"):
+        """Scaled length → `unit` (``"m"``, ``"ft"``, ``"in"``, …; see `convert`)."""
+        return convert(self.length_to_m(x), "m", unit)
+
+    def length_from(self, value, unit="m"):
+        """A length in `unit` → scaled length."""
+        return self.length_from_m(convert(_float(value), unit, "m"))
+
+    def force_to(self, f, unit="kN"):
+        """Scaled force → `unit` (``"N"``, ``"kN"``, ``"lbf"``, ``"klbf"``)."""
+        return convert(_float(f) * self.force, "N", unit)
+
+    def force_from(self, value, unit="kN"):
+        """A force in `unit` → scaled force F/F*."""
+        return convert(_float(value), unit, "N") / self.force
+
+    def moment_to(self, m, unit="kN·m"):
+        """Scaled moment → `unit` (``"N·m"``, ``"kN·m"``, ``"ft·lbf"``, …)."""
+        return convert(_float(m) * self.moment, "N·m", unit)
+
+    def curvature_to(self, kappa, unit="°/30m"):
+        """Scaled curvature κ [rad per ℓ1] → a dogleg rate in `unit` (``"°/30m"``,
+        ``"°/100ft"``, ``"°/10m"``, ``"rad/m"``, …): κ/ℓ1 rad/m, converted."""
+        return convert(_float(kappa) / self.length, "rad/m", unit)
+
+    def curvature_from(self, value, unit="°/30m"):
+        """A dogleg rate in `unit` → scaled curvature [rad per ℓ1]."""
+        return convert(_float(value), unit, "rad/m") * self.length
 
 
 class ScaledSetup(NamedTuple):
@@ -209,6 +474,14 @@ def from_physical(
       ψ* = c_g/L_g (the tilt at which the back of the gauge meets the wall, small
       angles). Default: no saturation (model D).
 
+    **Units.** Plain numbers are in the units stated above (SI; kN and degrees where
+    the name says so). Any argument may instead be a `Quantity` in another unit of the
+    same dimension, chosen per argument: ``weight_on_bit=Quantity(25.0, "klbf")``,
+    ``stabilizer_positions=Quantity((12.0, 30.0), "ft")``,
+    ``flexural_stiffness=Quantity(2.5e9, "lbf·in²")``, ``rss_limit_kn=Quantity(3.6,
+    "klbf")`` (H1…H5 of `interface` may be Quantities in N/m- and N·m-compatible
+    units). A unit of the wrong dimension raises `ValueError` naming the argument.
+
     **Returns:** a `ScaledSetup` ``(params, scales, rss_limit, rss_force)``.
 
     Concrete bad values raise `ValueError` naming the argument; traced values
@@ -222,6 +495,24 @@ def from_physical(
     The table's ηΠ ∈ [0.37, 0.837] for W ∈ [20, 45] kN implies η ≈ 30
     (ηΠ = 0.372, 0.837 with η = 30) and, with its ε = 0.1, χ = 3.
     """
+    # -- units: a Quantity in any unit of the argument's dimension -----------------------
+    q = _from_quantities(dict(
+        segment_lengths=segment_lengths, stabilizer_positions=stabilizer_positions, rss_pad_distance=rss_pad_distance,
+        flexural_stiffness=flexural_stiffness, weight_on_bit=weight_on_bit, distributed_weight=distributed_weight,
+        clearance=clearance, walk_deg=walk_deg, flip_deg=flip_deg, rss_limit_kn=rss_limit_kn,
+        rss_force_kn=rss_force_kn, tilt_limit_deg=tilt_limit_deg, gauge_length=gauge_length,
+        gauge_clearance=gauge_clearance))
+    segment_lengths, stabilizer_positions, rss_pad_distance = (q["segment_lengths"], q["stabilizer_positions"],
+                                                               q["rss_pad_distance"])
+    flexural_stiffness, weight_on_bit, distributed_weight = (q["flexural_stiffness"], q["weight_on_bit"],
+                                                             q["distributed_weight"])
+    clearance, walk_deg, flip_deg, rss_limit_kn = q["clearance"], q["walk_deg"], q["flip_deg"], q["rss_limit_kn"]
+    rss_force_kn, tilt_limit_deg, gauge_length, gauge_clearance = (q["rss_force_kn"], q["tilt_limit_deg"],
+                                                                   q["gauge_length"], q["gauge_clearance"])
+    if interface is not None and any(isinstance(h, Quantity) for h in interface):
+        interface = tuple(h.to("N/m" if k < 3 else "N·m") if isinstance(h, Quantity) else h
+                          for k, h in enumerate(interface))
+
     # -- geometry (static) -----------------------------------------------------------
     if (segment_lengths is None) == (stabilizer_positions is None):
         raise ValueError("give exactly one of segment_lengths or stabilizer_positions (metres)")
@@ -428,8 +719,8 @@ def _turn_rate_of(tangent, md):
 
 
 def to_field(traj: TrajectoryBase, scales: Scales, azimuth0_deg: ArrayLike = 0.0,
-             course_length: ArrayLike = COURSE_LENGTH) -> FieldTrajectory:
-    """A `Trajectory` in field units (metres, degrees, °/30 m, kN).
+             course_length: ArrayLike = COURSE_LENGTH, *, units: str | UnitSystem | None = None) -> FieldTrajectory:
+    """A `Trajectory` in field units (metres, degrees, °/30 m, kN; or `units`).
 
     **Arguments:**
 
@@ -437,7 +728,12 @@ def to_field(traj: TrajectoryBase, scales: Scales, azimuth0_deg: ArrayLike = 0.0
       (``kinematics="exact"``: its exact path and true azimuths; `azimuth0_deg` must be 0).
     - `scales`: the run's `Scales` (from `from_physical` or `Scales.from_stiffness`).
     - `azimuth0_deg`: azimuth of the model's plane 2 (reference azimuth), degrees.
-    - `course_length`: course length of the rates [m] (30 for °/30 m).
+    - `course_length`: course length of the rates [m] (30 for °/30 m); used when
+      `units` is not given.
+    - `units`: optional output units, ``"si"``, ``"us"`` or a `UnitSystem`: lengths
+      (MD, TVD, N, E) in its `length`, stabilizer offsets in `diameter`, rates in
+      `dls`, forces in `force`, moments in `moment` (angles stay degrees). Default:
+      the fields as listed in `FieldTrajectory` (m, °/`course_length` m, kN, kN·m).
 
     **Returns:** a `FieldTrajectory`. Directions use the mapping of
     `direction_to_tangent` (regular at vertical). Rates are finite differences on
@@ -447,7 +743,18 @@ def to_field(traj: TrajectoryBase, scales: Scales, azimuth0_deg: ArrayLike = 0.0
     Jittable and differentiable.
     """
     traj._check_azimuth0(azimuth0_deg)
-    return _to_field(traj, scales, _float(azimuth0_deg), _float(course_length))
+    if units is None:
+        return _to_field(traj, scales, _float(azimuth0_deg), _float(course_length))
+    u = UnitSystem.of(units)
+    f = _to_field(traj, scales, _float(azimuth0_deg), _float(COURSE_LENGTH))
+    length = lambda x: convert(x, "m", u.length)  # noqa: E731
+    rate = lambda x: convert(x, "°/30m", u.dls)  # noqa: E731
+    force = lambda x: convert(x, "kN", u.force)  # noqa: E731
+    return f._replace(md=length(f.md), tvd=length(f.tvd), north=length(f.north), east=length(f.east),
+                      build_rate=rate(f.build_rate), turn_rate=rate(f.turn_rate), dls=rate(f.dls),
+                      contact_force=force(f.contact_force), stabilizer_offset=convert(f.stabilizer_offset, "m", u.diameter),
+                      bit_force=force(f.bit_force), ideal_force=force(f.ideal_force), rss_force=force(f.rss_force),
+                      bit_moment=convert(f.bit_moment, "kN·m", u.moment))
 
 
 @jax.jit
