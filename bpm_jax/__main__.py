@@ -5,9 +5,10 @@
 - ``bpm-jax run scenario.toml [--out DIR]``: simulate one scenario file; writes the
   trajectory CSV, step-response and well-path figures (and a survey for physical
   scenarios).
-- ``bpm-jax sweep scenario.toml [--out DIR]``: the scenario's ``[sweep]`` grid
-  with a progress bar; writes the per-case metrics CSV and, for an (ηΠ, clearance)
-  grid, the stability map.
+- ``bpm-jax sweep scenario.toml [--out DIR] [--resume] [--cluster ADDRESS]``: the
+  scenario's ``[sweep]`` grid with a progress bar; writes the metrics chunk by chunk
+  to the Parquet store ``sweep_store/`` (``--resume`` continues it), the per-case
+  metrics CSV and, for an (ηΠ, clearance) grid, the stability map.
 - ``bpm-jax stability scenario.toml [--out DIR] [--contact C]``: onset curves
   ηΠ*(walk) and ηΠ*(flip) (or the scenario's ``[stability]`` curves); writes
   ``onset_curves.csv`` and ``onset_curves.png``.
@@ -57,6 +58,13 @@ def _parser():
             r.add_argument("--cpu-devices", type=int, default=os.cpu_count() or 1,
                            help="on a CPU, split it into this many JAX devices so the sweep's shards run on "
                                 "every core (default: the core count; ignored if XLA_FLAGS already sets it)")
+            r.add_argument("--resume", action="store_true",
+                           help="continue the sweep store OUT/sweep_store (kept chunks are not recomputed)")
+            r.add_argument("--no-store", action="store_true",
+                           help="keep the metrics in memory only (no Parquet store; needs no pyarrow)")
+            r.add_argument("--cluster", default=None, metavar="ADDRESS",
+                           help="run the chunks on a Dask scheduler (e.g. tcp://10.0.0.5:8786; "
+                                'pip install "bpm_jax[cluster]"); the store must be on a shared file system')
     t = sub.add_parser("tendency", help="build and walk tendency of a BHA deck against WOB, RSS force and gauge")
     t.add_argument("deck", help="BHA deck TOML file (components from the bit up)")
     t.add_argument("--out", default="bpm_tendency", help="output folder (default: bpm_tendency)")
@@ -172,7 +180,7 @@ def _run(sc, out: Path) -> list[Path]:
     return written
 
 
-def _sweep(sc, out: Path, quiet: bool) -> list[Path]:
+def _sweep(sc, out: Path, quiet: bool, resume: bool = False, no_store: bool = False, cluster=None) -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -186,8 +194,28 @@ def _sweep(sc, out: Path, quiet: bool) -> list[Path]:
         raise SystemExit("bpm-jax sweep: the scenario has no [sweep] grid (e.g. eta_pi = {start, stop, num})")
     opts = dict(sc.sweep_options)
     length = opts.pop("length", sc.length)
-    res = sweep(sc.params, sc.rss, length, sc.steps_per_unit, grid=sc.sweep_grid, progress=not quiet,
-                initial_inclination=sc.initial_inclination, **opts, **sc.options)
+    store = None
+    if not no_store:  # the metrics chunk by chunk into OUT/sweep_store (Parquet), resumable
+        import shutil
+
+        try:
+            import pyarrow  # noqa: F401
+        except ImportError:
+            if resume or cluster:
+                raise SystemExit('bpm-jax sweep: --resume and --cluster need pyarrow: pip install "bpm_jax[sweeps]"') from None
+            print('note: pyarrow is not installed, so no sweep store is written (pip install "bpm_jax[sweeps]")')
+        else:
+            store = out / "sweep_store"
+            if not resume and (store / "_manifest.json").exists():
+                shutil.rmtree(store)  # a fresh run replaces the store of an earlier one
+    if (resume or cluster) and store is None:
+        raise SystemExit("bpm-jax sweep: --resume and --cluster need the store (drop --no-store)")
+    try:
+        res = sweep(sc.params, sc.rss, length, sc.steps_per_unit, grid=sc.sweep_grid, progress=not quiet,
+                    initial_inclination=sc.initial_inclination, store=store, resume=resume and store is not None,
+                    cluster=cluster, **opts, **sc.options)
+    except ValueError as err:
+        raise SystemExit(f"bpm-jax sweep: {err}") from None
     names = list(sc.sweep_grid)
     idx = np.ndindex(*res.shape)
     rows = []
@@ -210,6 +238,8 @@ def _sweep(sc, out: Path, quiet: bool) -> list[Path]:
                        max_gauge_force=f"{res.max_gauge_force[ix]:.6e}")
         rows.append(row)
     written = [_write_csv(out / "sweep.csv", rows, f"bpm_jax sweep: {sc.title}; scaled units")]
+    if store is not None:
+        written.append(store)
     if sorted(names) == ["eta_pi", "tilt_limit"]:  # limit cycles: the dogleg amplitude map
         fig = plot.stability_map(res, metric="curvature_amplitude", y="tilt_limit")
         fig.axes[0].set_title(sc.title, fontsize=9)
@@ -378,7 +408,7 @@ def main(argv=None) -> int:
         if args.command == "run":
             paths = _run(sc, out)
         elif args.command == "sweep":
-            paths = _sweep(sc, out, args.quiet)
+            paths = _sweep(sc, out, args.quiet, resume=args.resume, no_store=args.no_store, cluster=args.cluster)
         elif args.command == "limit-cycle":
             paths = _limit_cycle(sc, out)
         else:

@@ -4,16 +4,26 @@
 a chunk of cases at a time (so memory stays bounded for 10⁵ cases), sharded over all
 available JAX devices with `jax.sharding`, and reduces every trajectory on the fly
 to a handful of metrics (no trajectory is stored).
+
+The cases come from a grid, a batched `Params` or a list, or `Samples` drawn from
+distributions (`bpm_jax._sampling`). With ``store=PATH`` every chunk's inputs and
+metrics go to a Parquet store as soon as the chunk is done (`bpm_jax._store`), which
+``resume=True`` continues; with ``cluster=`` the chunks run as tasks of a Dask
+cluster that write into the same store (`bpm_jax._cluster`). All of them evaluate the
+same jitted chunk (`_Runner`), the vmap of `simulate`'s rollout.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
 import math
+import os
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import jax
@@ -31,16 +41,37 @@ from .kinematics import as_kinematics
 
 if TYPE_CHECKING:  # annotations only (`bpm_jax._typing`)
     from ._profile import ClearanceProfile
+    from ._sampling import Samples
     from ._typing import ArrayLike, KinematicsLike, RssFrame, RssLike
 
 
-__all__ = ["sweep", "SweepResult", "STATUS"]
+__all__ = ["sweep", "SweepResult", "STATUS", "METRICS"]
 
 #: Status codes of `SweepResult.status`, by index.
 STATUS = ("settled", "decaying", "bounded", "growing", "blew_up")
 
+#: The per-case metrics of a `SweepResult`, in the order of its fields.
+METRICS = ("curvature", "final_direction", "final_tilt", "growth_rate", "amplitude", "status", "contact_fraction",
+           "max_contact_force", "ncp_residual_max", "blew_up", "blowup_at", "pitch", "curvature_amplitude",
+           "spiral_radius", "circularity", "saturated_fraction", "max_gauge_force")
+_PLANES = ("curvature", "final_direction", "final_tilt")  # (…, 2): planes 2 and 3
+_PER_STAB_METRICS = ("contact_fraction", "max_contact_force")  # (…, n - 1)
+
 _LEAVES = LEAF_NAMES
 _PER_STAB = PER_STABILIZER
+#: A factor on the whole RSS force schedule, per case (gridded or sampled like a leaf).
+RSS_SCALE = "rss_scale"
+_SWEEPABLE = _LEAVES + (RSS_SCALE,)
+
+
+def _columns(name: str, tail: tuple) -> list[str]:
+    """Flat column names of a per-case value with trailing shape `tail`."""
+    if tail == ():
+        return [name]
+    (k,) = tail
+    if name in _PLANES:
+        return [f"{name}_2", f"{name}_3"]
+    return [f"{name}_{i + 1}" for i in range(k)]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,6 +138,11 @@ class SweepResult:
     circularity: np.ndarray
     saturated_fraction: np.ndarray
     max_gauge_force: np.ndarray
+    #: the inputs that vary from case to case (grid axes in order, sampled names, or
+    #: the leaves that differ between the cases of a list or batch)
+    swept: tuple = ()
+    #: for a grid: ``((name, values), ...)``, one per axis
+    grid_axes: tuple = ()
 
     @property
     def stable(self) -> np.ndarray:
@@ -116,6 +152,69 @@ class SweepResult:
     def status_names(self) -> np.ndarray:
         """`status` as strings."""
         return np.asarray(STATUS)[self.status]
+
+    def to_dataframe(self):
+        """A pandas DataFrame, one row per case (index ``case``, in C order over the
+        shape): the swept inputs (per-stabilizer leaves as ``clearance_1``, …), then
+        every metric (planes as ``curvature_2``/``curvature_3``, stabilizers as
+        ``max_contact_force_1``, …; `status` as a categorical of its names). Needs pandas."""
+        import pandas as pd
+
+        n = int(np.prod(self.shape, dtype=int))
+        cols: dict[str, Any] = {}
+        for name in self.swept:
+            cols.update(_flat_columns(name, np.asarray(self.cases[name]), self.shape, n))
+        for name in METRICS:
+            v = np.asarray(getattr(self, name))
+            if name == "status":
+                cols[name] = pd.Categorical.from_codes(v.reshape(n).astype(int), categories=list(STATUS))
+            else:
+                cols.update(_flat_columns(name, v, self.shape, n))
+        return pd.DataFrame(cols, index=pd.RangeIndex(n, name="case"))
+
+    def to_xarray(self):
+        """An xarray Dataset of the metrics. A grid's dimensions are its axes, with the
+        axis values as coordinates (an axis of per-stabilizer rows gets an index and a
+        ``NAME_values`` coordinate); other sweeps have one dimension ``case``, with the
+        swept inputs as coordinates along it. Planes are the dimension ``plane``
+        (2, 3), stabilizers ``stabilizer`` (1 … n - 1); `status` holds the codes of
+        `STATUS` (attribute ``names``). Needs xarray."""
+        import xarray as xr
+
+        m = self.contact_fraction.shape[-1]
+        coords: dict[str, Any] = {"plane": [2, 3], "stabilizer": np.arange(1, m + 1)}
+        if self.grid_axes:
+            dims = tuple(name for name, _ in self.grid_axes)
+            for name, values in self.grid_axes:
+                v = np.asarray(values)
+                if v.ndim == 1:
+                    coords[name] = v
+                else:
+                    coords[name] = np.arange(v.shape[0])
+                    coords[f"{name}_values"] = ((name, "stabilizer"), v)
+        else:
+            dims = ("case",) if self.shape else ()
+            if dims:
+                coords["case"] = np.arange(self.shape[0])
+            for name in self.swept:
+                v = np.asarray(self.cases[name])
+                coords[name] = (dims + (("stabilizer",) if v.ndim > len(self.shape) else ()), v)
+        data = {}
+        for name in METRICS:
+            v = np.asarray(getattr(self, name))
+            tail = ("plane",) if name in _PLANES else ("stabilizer",) if name in _PER_STAB_METRICS else ()
+            data[name] = (dims + tail, v)
+        ds = xr.Dataset(data, coords=coords)
+        ds["status"].attrs["names"] = list(STATUS)
+        return ds
+
+
+def _flat_columns(name, v, shape, n):
+    tail = v.shape[len(shape):]
+    flat = v.reshape((n,) + tail)
+    if tail == ():
+        return {name: flat}
+    return {col: flat[:, i] for i, col in enumerate(_columns(name, tail))}
 
 
 # -- cases ------------------------------------------------------------------------------
@@ -158,47 +257,7 @@ def _cases_from_params(params: Params):
     return vals, tuple(shape)
 
 
-def _cases_from_grid(params: Params, grid: Mapping[str, Any]):
-    m = params.n_nonideal
-    if not isinstance(grid, Mapping) or not grid:
-        raise ValueError("grid must be a non-empty dict {leaf name: 1-D values}")
-    axes = []
-    for name, values in grid.items():
-        if name not in _LEAVES:
-            raise ValueError(f"grid key {name!r} is not a Params leaf; choose from {_LEAVES}")
-        if name in _PER_STAB and m == 0:
-            raise ValueError(f"grid over {name}, but the BHA has no non-ideal stabilizer")
-        v = np.asarray(values, dtype=float)
-        if name in _PER_STAB and v.ndim == 2:
-            if v.shape[1] != m:
-                raise ValueError(f"grid {name} rows must have n - 1 = {m} values, got shape {v.shape}")
-        elif v.ndim != 1:
-            raise ValueError(f"grid[{name!r}] must be 1-D ({name}: 1-D or (K, n-1)), got shape {v.shape}")
-        if v.shape[0] < 1:
-            raise ValueError(f"grid[{name!r}] is empty")
-        axes.append((name, v))
-    base, bshape = _cases_from_params(params)
-    if bshape != ():
-        raise ValueError("with grid=..., the base params must be unbatched")
-    shape = tuple(v.shape[0] for _, v in axes)
-    idx = np.meshgrid(*[np.arange(s) for s in shape], indexing="ij")
-    vals = dict(base)
-    for (name, v), ix in zip(axes, idx):
-        if name in _PER_STAB and v.ndim == 1:
-            v = np.repeat(v[:, None], m, axis=1)
-        vals[name] = v[ix]
-    return vals, shape
-
-
-def _cases(params, grid):
-    if isinstance(params, Params):
-        if grid is not None:
-            return params.segments, *_cases_from_grid(params, grid)
-        return params.segments, *_cases_from_params(params)
-    if grid is not None:
-        raise ValueError("grid=... needs a single base Params")
-    if not isinstance(params, Sequence) or not params or not all(isinstance(p, Params) for p in params):
-        raise ValueError("params must be a Params (optionally batched), or a non-empty list of Params")
+def _cases_from_list(params):
     segs = params[0].segments
     if any(p.segments != segs for p in params):
         raise ValueError("every Params in a sweep must have the same segments (they fix the grid)")
@@ -223,18 +282,154 @@ def _cases(params, grid):
                 [np.inf if x is None else x for x in t], dtype=float)
         else:
             vals[name] = np.stack([v[name] for v, _ in per])
-    return segs, vals, (len(params),)
+    return vals, (len(params),)
 
 
-def _flat(vals, shape, m):
-    B = int(np.prod(shape, dtype=int))
-    out = {}
-    for name, v in vals.items():
-        if v is None:
-            continue
-        tail = (m,) if name in _PER_STAB else ()
-        out[name] = np.ascontiguousarray(np.broadcast_to(v, shape + tail).reshape((B,) + tail))
-    return out, B
+def _tail(name, m):
+    return (m,) if name in _PER_STAB else ()
+
+
+def _broadcast_base(base, k, m):
+    return {name: np.array(np.broadcast_to(v, (k,) + _tail(name, m)), dtype=float)
+            for name, v in base.items() if v is not None}
+
+
+class _Cases:
+    """The cases of a sweep, produced a block at a time (`block`): ``{leaf: (k, …)}``
+    for every leaf the cases carry (and ``rss_scale`` when it is swept), float64."""
+
+    shape: tuple[int, ...]
+    n: int
+    swept: tuple[str, ...]
+    grid_axes: tuple = ()
+
+    def block(self, a: int, b: int) -> dict[str, np.ndarray]:
+        raise NotImplementedError  # pragma: no cover - interface
+
+    def describe(self) -> dict:
+        raise NotImplementedError  # pragma: no cover - interface
+
+
+class _Explicit(_Cases):
+    """A batched Params or a list: every case's leaves given."""
+
+    def __init__(self, vals, shape, m):
+        self.shape, self.m = shape, m
+        self.n = int(np.prod(shape, dtype=int))
+        self.flat = {}
+        for name, v in vals.items():
+            if v is None:
+                continue
+            tail = _tail(name, m)
+            self.flat[name] = np.ascontiguousarray(np.broadcast_to(v, shape + tail).reshape((self.n,) + tail))
+        self.swept = tuple(k for k, v in self.flat.items() if self.n > 1 and not np.all(v == v[:1]))
+
+    def block(self, a, b):
+        return {k: v[a:b] for k, v in self.flat.items()}
+
+    def describe(self):
+        h = hashlib.sha256()
+        for k in sorted(self.flat):
+            h.update(k.encode())
+            h.update(np.ascontiguousarray(self.flat[k]).tobytes())
+        return {"kind": "cases", "shape": list(self.shape), "sha256": h.hexdigest()}
+
+
+def _check_names(names, m, what):
+    for name in names:
+        if name not in _SWEEPABLE:
+            raise ValueError(f"{what} key {name!r} is not a Params leaf; choose from {_SWEEPABLE}")
+        if name in _PER_STAB and m == 0:
+            raise ValueError(f"{what} over {name}, but the BHA has no non-ideal stabilizer")
+
+
+class _Grid(_Cases):
+    """The Cartesian product of the grid's axes over a base Params."""
+
+    def __init__(self, params: Params, grid: Mapping[str, Any]):
+        m = self.m = params.n_nonideal
+        if not isinstance(grid, Mapping) or not grid:
+            raise ValueError("grid must be a non-empty dict {leaf name: 1-D values}")
+        _check_names(grid, m, "grid")
+        axes = []
+        for name, values in grid.items():
+            v = np.asarray(values, dtype=float)
+            if name in _PER_STAB and v.ndim == 2:
+                if v.shape[1] != m:
+                    raise ValueError(f"grid {name} rows must have n - 1 = {m} values, got shape {v.shape}")
+            elif v.ndim != 1:
+                raise ValueError(f"grid[{name!r}] must be 1-D ({name}: 1-D or (K, n-1)), got shape {v.shape}")
+            if v.shape[0] < 1:
+                raise ValueError(f"grid[{name!r}] is empty")
+            axes.append((name, v))
+        base, bshape = _cases_from_params(params)
+        if bshape != ():
+            raise ValueError("with grid=..., the base params must be unbatched")
+        self.base, self.axes = base, axes
+        self.shape = tuple(v.shape[0] for _, v in axes)
+        self.n = int(np.prod(self.shape, dtype=int))
+        self.swept = tuple(name for name, _ in axes)
+        self.grid_axes = tuple((name, v) for name, v in axes)
+
+    def block(self, a, b):
+        out = _broadcast_base(self.base, b - a, self.m)
+        idx = np.unravel_index(np.arange(a, b), self.shape)
+        for (name, v), ix in zip(self.axes, idx):
+            if name in _PER_STAB and v.ndim == 1:
+                v = np.repeat(v[:, None], self.m, axis=1)
+            out[name] = v[ix]
+        return out
+
+    def describe(self):
+        return {"kind": "grid", "axes": [[name, v.tolist()] for name, v in self.axes],
+                "base": {k: None if v is None else np.asarray(v).tolist() for k, v in self.base.items()}}
+
+
+class _Sampled(_Cases):
+    """`Samples` drawn over a base Params."""
+
+    def __init__(self, params: Params, samples):
+        from ._sampling import Samples
+
+        if not isinstance(samples, Samples):
+            raise ValueError(f"samples must be a bpm_jax.Samples, got {type(samples).__name__}")
+        m = self.m = params.n_nonideal
+        _check_names(samples.names, m, "samples")
+        base, bshape = _cases_from_params(params)
+        if bshape != ():
+            raise ValueError("with samples=..., the base params must be unbatched")
+        self.base, self.samples = base, samples
+        self.n = int(samples.n)
+        self.shape = (self.n,)
+        self.swept = samples.names
+
+    def block(self, a, b):
+        out = _broadcast_base(self.base, b - a, self.m)
+        for name, v in self.samples.values(a, b).items():
+            out[name] = np.repeat(v[:, None], self.m, axis=1) if name in _PER_STAB else v
+        return out
+
+    def describe(self):
+        return {"kind": "samples", "samples": self.samples.describe(),
+                "base": {k: None if v is None else np.asarray(v).tolist() for k, v in self.base.items()}}
+
+
+def _make_cases(params, grid, samples) -> tuple[tuple, _Cases]:
+    if grid is not None and samples is not None:
+        raise ValueError("give grid=... or samples=..., not both")
+    if isinstance(params, Params):
+        if grid is not None:
+            return params.segments, _Grid(params, grid)
+        if samples is not None:
+            return params.segments, _Sampled(params, samples)
+        vals, shape = _cases_from_params(params)
+        return params.segments, _Explicit(vals, shape, params.n_nonideal)
+    if grid is not None or samples is not None:
+        raise ValueError("grid=... and samples=... need a single base Params")
+    if not isinstance(params, Sequence) or not params or not all(isinstance(p, Params) for p in params):
+        raise ValueError("params must be a Params (optionally batched), or a non-empty list of Params")
+    vals, shape = _cases_from_list(params)
+    return params[0].segments, _Explicit(vals, shape, params[0].n_nonideal)
 
 
 # -- the per-chunk computation --------------------------------------------------------------
@@ -250,20 +445,157 @@ def _case_params(leaves, grid):
 @functools.partial(jax.jit, static_argnums=(3, 4, 5, 6, 9, 10))
 def _chunk(leaves, forces, start, grid, N, dtype, chunk, smoothing, profile, kin, observer):
     """One chunk of cases: `simulate`'s rollout (`_rollout._simulate`) with the
-    `StabilityMetrics` observer, vmapped over the cases' leaves."""
+    `StabilityMetrics` observer, vmapped over the cases' leaves (and, when it is swept,
+    the factor ``rss_scale`` on the shared force schedule)."""
     def one(lv):
-        return _simulate(_case_params(lv, grid), forces, start, grid, N, dtype, chunk, smoothing, profile, kin,
+        lv = dict(lv)
+        scale = lv.pop(RSS_SCALE, None)
+        f = forces if scale is None else forces * scale
+        return _simulate(_case_params(lv, grid), f, start, grid, N, dtype, chunk, smoothing, profile, kin,
                          observer)
 
     return jax.vmap(one)(leaves)
+
+
+def _finish(res: dict, rate_tol: float) -> dict:
+    """The `SweepResult` metrics of a chunk from the observer's raw values (flat)."""
+    growth = res["growth_rate"]
+    status = np.where(growth > rate_tol, 3, np.where(growth < -rate_tol, 1, 2))
+    status = np.where(res["settled"], 0, status)
+    status = np.where(res["blew_up"], 4, status).astype(np.int8)
+    no_cycle = (status == 0) | (status == 4)
+    out = {k: v for k, v in res.items() if k != "settled"}
+    out["status"] = status
+    out["pitch"] = np.where(no_cycle, np.nan, res["pitch"]).astype(res["pitch"].dtype)
+    out["spiral_radius"] = np.where(no_cycle, 0.0, np.nan_to_num(res["spiral_radius"], nan=0.0)).astype(
+        res["spiral_radius"].dtype)
+    return out
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class _Spec:
+    """Everything a process needs to evaluate chunks of one sweep (picklable: a Dask
+    worker builds its `_Runner` from it)."""
+
+    token: str  # the sweep's fingerprint
+    x64: bool  # the client's jax_enable_x64 (workers compute under the same setting)
+    segments: tuple
+    dtype: str
+    rss: Any
+    length: float
+    steps_per_unit: int
+    ncp_sweeps: int
+    ncp_polish: int
+    gauge: bool
+    window: int  # steps
+    blowup: float
+    rate_tol: float
+    contact_smoothing: Any
+    clearance_profile: Any
+    kinematics: Any
+    initial_inclination: Any
+    initial_bit_inclination: Any
+    initial_azimuth: Any
+    checkpoint: Any
+    chunk: int
+
+
+class _Runner:
+    """The compiled chunk of a `_Spec` on this process's devices: ``runner(leaves)``
+    takes a block of ≤ `chunk` cases and returns their metrics (`_finish`'s dict)."""
+
+    def __init__(self, spec: _Spec, devices=None):
+        self.spec = spec
+        dtype = self.dtype = jnp.dtype(spec.dtype)
+        kin = spec.kinematics
+        g = self.grid = make_grid(spec.segments, spec.steps_per_unit, spec.ncp_sweeps, spec.ncp_polish,
+                                  gauge=spec.gauge)
+        N = self.N = _n_steps(spec.length, g.steps_per_unit)
+        self.ckpt = _chunk_size(spec.checkpoint, N)  # as simulate's; forward-only, so the metrics do not change
+        self.smoothing = check_smoothing(spec.contact_smoothing)
+        self.start = kin.prepare(spec.rss, spec.initial_inclination, spec.initial_bit_inclination,
+                                 spec.initial_azimuth, dtype)
+        self.observer = StabilityMetrics(spec.window, float(spec.blowup))
+        forces = per_step_forces(spec.rss, N, g.h, dtype)
+        devices = list(jax.devices() if devices is None else devices)
+        nd = max(d for d in range(1, len(devices) + 1) if spec.chunk % d == 0)  # shards that split a chunk
+        devices = devices[:nd]
+        if nd > 1:
+            from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+            mesh = Mesh(np.asarray(devices), ("case",))
+            case_sh, rep_sh = NamedSharding(mesh, PartitionSpec("case")), NamedSharding(mesh, PartitionSpec())
+            self.put = lambda x: jax.device_put(x, case_sh)
+            self.forces = jax.device_put(forces, rep_sh)
+        else:
+            self.put = lambda x: jax.device_put(x, devices[0])
+            self.forces = jax.device_put(forces, devices[0])
+
+    def __call__(self, leaves: dict) -> dict:
+        k = len(next(iter(leaves.values())))
+        pad = self.spec.chunk - k
+        if pad:  # the last chunk: repeat its last case (one compiled shape for every chunk)
+            leaves = {n: np.concatenate([v, np.repeat(v[-1:], pad, axis=0)]) for n, v in leaves.items()}
+        lv = {n: self.put(jnp.asarray(v, dtype=self.dtype)) for n, v in leaves.items()}
+        res = _chunk(lv, self.forces, self.start, self.grid, self.N, self.dtype, self.ckpt, self.smoothing,
+                     self.spec.clearance_profile, self.spec.kinematics, self.observer)
+        res = {n: np.asarray(v)[:k] for n, v in res.items()}
+        return _finish(res, self.spec.rate_tol)
+
+
+_RUNNERS: dict[str, _Runner] = {}
+
+
+def _worker_runner(spec: _Spec) -> _Runner:
+    """The runner of `spec` in this (worker) process, built once per sweep."""
+    r = _RUNNERS.get(spec.token)
+    if r is None:
+        _RUNNERS.clear()  # one sweep at a time per process
+        r = _RUNNERS[spec.token] = _Runner(spec)
+    return r
+
+
+def _chunk_columns(a: int, leaves: dict, metrics: dict) -> dict[str, np.ndarray]:
+    """The store's columns of one chunk: ``case``, every leaf, every metric (flat)."""
+    k = len(next(iter(leaves.values())))
+    cols: dict[str, np.ndarray] = {"case": np.arange(a, a + k, dtype=np.int64)}
+    for group in (leaves, metrics):
+        for name, v in group.items():
+            v = np.asarray(v)
+            if v.ndim == 1:
+                cols[name] = v
+            else:
+                cols.update({c: v[:, i] for i, c in enumerate(_columns(name, v.shape[1:]))})
+    return cols
+
+
+def _result_from_columns(manifest: dict, cols: dict) -> SweepResult:
+    shape = tuple(manifest["shape"])
+    n = int(manifest["n_cases"])
+    if not np.array_equal(cols["case"], np.arange(n)):
+        raise ValueError("the store's case column is not 0 … n - 1 in order")
+
+    def gather(name, tail):
+        names = _columns(name, tuple(tail))
+        v = np.stack([cols[c] for c in names], axis=-1) if tail else cols[name]
+        return v.reshape(shape + tuple(tail))
+
+    cases = {name: gather(name, tail) for name, tail in manifest["layout"]["leaves"].items()}
+    metrics = {name: gather(name, tail) for name, tail in manifest["layout"]["metrics"].items()}
+    axes = tuple((name, np.asarray(v, dtype=float)) for name, v in manifest["grid_axes"])
+    return SweepResult(shape=shape, cases=cases, swept=tuple(manifest["swept"]), grid_axes=axes, **metrics)
 
 
 # -- driver -------------------------------------------------------------------------------
 
 
 class _Progress:
-    def __init__(self, total, progress):
-        self.total, self.t0 = total, time.perf_counter()
+    """Progress on stderr (``progress=True``) or to a callback ``(done, total)``: cases
+    per second and the estimated finish time, from the cases computed in this call
+    (a resumed store's chunks count as done from the start)."""
+
+    def __init__(self, total, progress, done=0):
+        self.total, self.t0, self.done0 = total, time.perf_counter(), done
         self.callback = progress if callable(progress) else None
         self.show = progress is True
 
@@ -273,13 +605,32 @@ class _Progress:
         if self.show:
             el = time.perf_counter() - self.t0
             frac = done / self.total
-            eta = el / frac - el if frac > 0 else float("nan")
+            rate = (done - self.done0) / el if el > 0 else float("nan")
+            left = (self.total - done) / rate if rate > 0 else float("nan")
+            finish = time.strftime("%H:%M:%S", time.localtime(time.time() + left)) if math.isfinite(left) else "?"
             bar = "#" * int(30 * frac)
-            sys.stderr.write(f"\rsweep {100 * frac:5.1f}% [{bar:<30}] {done}/{self.total} cases, "
-                             f"{el:.1f} s elapsed, ~{eta:.1f} s left")
+            sys.stderr.write(f"\rsweep {100 * frac:5.1f}% [{bar:<30}] {done}/{self.total} cases, {rate:.3g} cases/s, "
+                             f"{el:.1f} s elapsed, ~{left:.1f} s left (done ~{finish})")
             if done >= self.total:
                 sys.stderr.write("\n")
             sys.stderr.flush()
+
+
+def _describe_pytree(x):
+    if x is None:
+        return None
+    leaves, tree = jax.tree_util.tree_flatten(x)
+    h = hashlib.sha256(str(tree).encode())
+    for leaf in leaves:
+        a = np.asarray(leaf)
+        h.update(str(a.dtype).encode() + str(a.shape).encode() + np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+def _code_version() -> dict:
+    from . import __version__
+
+    return {"bpm_jax": __version__, "jax": jax.__version__, "numpy": np.__version__}
 
 
 def sweep(
@@ -289,10 +640,15 @@ def sweep(
     steps_per_unit: int = 50,
     *,
     grid: Mapping[str, Any] | None = None,
+    samples: Samples | None = None,
     window: float | None = None,
     chunk_size: int = 512,
     progress: bool | Callable[[int, int], None] = False,
     devices: Sequence[Any] | None = None,
+    store: str | os.PathLike | None = None,
+    resume: bool = False,
+    cluster: Any = None,
+    collect: bool = True,
     initial_inclination: ArrayLike = 0.0,
     initial_bit_inclination: ArrayLike | None = None,
     ncp_sweeps: int = 2,
@@ -305,28 +661,47 @@ def sweep(
     kinematics: KinematicsLike = "angles",
     initial_azimuth: ArrayLike = 0.0,
     rss_frame: RssFrame = "transported",
-) -> SweepResult:
+) -> Any:
     """Simulate many parameter sets and reduce each run to stability metrics.
 
     **Arguments:**
 
     - `params`: a `Params` whose leaves may share a leading batch shape (the cases),
-      a list of unbatched `Params` (same segments), or, with `grid`, the base case.
+      a list of unbatched `Params` (same segments), or, with `grid` or `samples`, the
+      base case.
     - `rss`: the RSS force for every case (`RssSchedule`, constant ``(2,)`` or
       per-step ``(N, 2)``), as for `simulate`.
     - `length`, `steps_per_unit`: as for `simulate` (static).
     - `grid`: optional ``{leaf name: values}``; the cases are the Cartesian product
       over the entries in order (e.g. ``{"eta_pi": e, "clearance": r}`` gives shape
       ``(len(e), len(r))``). Clearance values may be scalars (every stabilizer) or
-      rows of ``n - 1``.
+      rows of ``n - 1``. The name ``"rss_scale"`` multiplies the RSS force schedule.
+    - `samples`: optional `Samples`: ``n`` cases drawn from distributions over leaves
+      (and ``"rss_scale"``); shape ``(n,)``.
     - `window`: metric window ``w`` in units of ℓ1 (default: a quarter of `length`).
       Choose it several oscillation periods long (the benchmark's is ≈ 1.3 ℓ1).
     - `chunk_size`: cases per compiled batch (rounded up to a multiple of the device
       count); memory is O(chunk_size · BHA length · steps_per_unit).
-    - `progress`: True prints a progress bar on stderr; a callable gets
-      ``(cases_done, total)`` after each chunk.
+    - `progress`: True prints a progress bar on stderr (cases/s, time left, finish
+      time); a callable gets ``(cases_done, total)`` after each chunk.
     - `devices`: JAX devices to shard each chunk over (default: all of
-      `jax.devices()`); results do not depend on it.
+      `jax.devices()`); results do not depend on it. (A cluster's workers use their
+      own devices.)
+    - `store`: a folder; each chunk's cases (every leaf) and metrics are written
+      there as a Parquet file as soon as the chunk is done, atomically, with a
+      manifest (`bpm_jax._store`). Memory then holds one chunk at a time.
+    - `resume`: continue the sweep in an existing `store`: its complete chunks are
+      kept, missing or corrupted ones computed; the result equals an uninterrupted
+      run's. A store of a different sweep is refused. Without `resume`, an existing
+      store is refused.
+    - `cluster`: run the chunks on a Dask distributed cluster (``pip install
+      "bpm_jax[cluster]"``): a ``distributed.Client``, or a scheduler address such as
+      ``"tcp://10.0.0.5:8786"``. Needs `store` on a file system every worker sees;
+      each task evaluates one chunk and writes it; failed chunks are retried
+      (`bpm_jax._cluster`).
+    - `collect`: with `store`, read the results back into the returned `SweepResult`
+      (default); False returns the store's path instead (for sweeps whose metrics do
+      not fit in memory: read them with pandas or `load_sweep` later).
     - `initial_inclination`, `initial_bit_inclination`, `ncp_sweeps`, `ncp_polish`:
       as for `simulate`.
     - `contact_smoothing`, `clearance_profile`: the walls, as for `simulate` (the
@@ -344,26 +719,43 @@ def sweep(
     - `blowup`: bit tilt |ψ| in radians counted as blow-up (default 1).
     - `rate_tol`: |growth rate| below which an oscillation counts as bounded.
 
-    **Returns:** a `SweepResult` of NumPy arrays, computed in the dtype of the `Params`
-    leaves as in `simulate` (float32 leaves give a float32 sweep, also with x64 on;
-    for a list, the first `Params`'). The input is validated before any
-    compilation; parameters are swept as values, so one compiled chunk serves every
-    chunk (the last one is padded).
+    **Returns:** a `SweepResult` of NumPy arrays (the store's path with
+    ``collect=False``), computed in the dtype of the `Params` leaves as in `simulate`
+    (float32 leaves give a float32 sweep, also with x64 on; for a list, the first
+    `Params`'). The input is validated before any compilation; parameters are swept
+    as values, so one compiled chunk serves every chunk (the last one is padded).
     """
     kin = as_kinematics(kinematics, rss_frame)
     # the cases run in the dtype of the Params' leaves, as `simulate` does
     first = params if isinstance(params, Params) else (params[0] if isinstance(params, Sequence) and params else None)
-    dtype = first.dtype if isinstance(first, Params) else jnp.result_type(float)
-    segments, vals, shape = _cases(params, grid)
+    dtype = jnp.dtype(first.dtype if isinstance(first, Params) else jnp.result_type(float))
+    segments, cases = _make_cases(params, grid, samples)
     m = len(segments) - 1
-    flat, B = _flat(vals, shape, m)
-    # validate every case at once (Params accepts batched concrete leaves)
-    every = Params(segments, **{k: flat[k] for k in flat}, **({} if m else {"clearance": ()}))
-    _check_walls(every, clearance_profile, contact_smoothing)
-    smoothing = check_smoothing(contact_smoothing)
-    g = make_grid(segments, steps_per_unit, ncp_sweeps, ncp_polish, gauge="tilt_limit" in flat)
+    B = cases.n
+    if isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
+        raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
+    devices = list(jax.devices() if devices is None else devices)
+    nd = len(devices)
+    chunk = min(int(chunk_size), B)
+    chunk = -(-chunk // nd) * nd
+    n_chunks = -(-B // chunk)
+    # validate every case before compiling (Params accepts batched concrete leaves), a
+    # block at a time so that memory stays bounded
+    gauge = False
+    vb = max(chunk, 1 << 16)
+    for a in range(0, B, vb):
+        blk = cases.block(a, min(a + vb, B))
+        scale = blk.pop(RSS_SCALE, None)
+        if scale is not None and not np.all(np.isfinite(scale)):
+            raise ValueError("rss_scale values must be finite")
+        every = Params(segments, **blk, **({} if m else {"clearance": ()}))
+        gauge = gauge or "tilt_limit" in blk
+        if a == 0:
+            _check_walls(every, clearance_profile, contact_smoothing)
+    check_smoothing(contact_smoothing)
+    g = make_grid(segments, steps_per_unit, ncp_sweeps, ncp_polish, gauge=gauge)
     N = _n_steps(length, g.steps_per_unit)
-    ckpt = _chunk_size(checkpoint, N)  # as simulate's; forward-only, so the metrics do not change
+    _chunk_size(checkpoint, N)
     win = length / 4 if window is None else float(window)
     w = int(round(win * g.steps_per_unit))
     if not (math.isfinite(win) and w >= 2 and 2 * w <= N):
@@ -371,71 +763,73 @@ def sweep(
     for name, v in (("blowup", blowup), ("rate_tol", rate_tol)):
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
             raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-    if isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
-        raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
-    start = kin.prepare(rss, initial_inclination, initial_bit_inclination, initial_azimuth, dtype)
-    observer = StabilityMetrics(w, float(blowup))
-    forces = per_step_forces(rss, N, g.h, dtype)
+    kin.prepare(rss, initial_inclination, initial_bit_inclination, initial_azimuth, dtype)  # validates
+    forces = np.asarray(per_step_forces(rss, N, g.h, dtype))
+    if cluster is not None and store is None:
+        raise ValueError("a cluster sweep needs store=PATH (a folder every worker can write to)")
+    if not isinstance(resume, bool) or not isinstance(collect, bool):
+        raise ValueError("resume and collect must be True or False")
 
-    devices = list(jax.devices() if devices is None else devices)
-    nd = len(devices)
-    chunk = min(int(chunk_size), B)
-    chunk = -(-chunk // nd) * nd
-    n_chunks = -(-B // chunk)
-    pad = n_chunks * chunk - B
-    if pad:
-        flat = {k: np.concatenate([v, np.repeat(v[-1:], pad, axis=0)]) for k, v in flat.items()}
-    if nd > 1:
-        from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-        mesh = Mesh(np.asarray(devices), ("case",))
-        case_sh, rep_sh = NamedSharding(mesh, PartitionSpec("case")), NamedSharding(mesh, PartitionSpec())
-        put_cases = lambda x: jax.device_put(x, case_sh)
-        forces = jax.device_put(forces, rep_sh)
-    else:
-        put_cases = lambda x: jax.device_put(x, devices[0])
-        forces = jax.device_put(forces, devices[0])
-
-    report = _Progress(B, progress)
-    outs = []
-    for c in range(n_chunks):
-        sl = slice(c * chunk, (c + 1) * chunk)
-        leaves = {k: put_cases(jnp.asarray(v[sl], dtype=dtype)) for k, v in flat.items()}
-        res = _chunk(leaves, forces, start, g, N, dtype, ckpt, smoothing, clearance_profile, kin, observer)
-        outs.append(jax.tree_util.tree_map(np.asarray, res))
-        report(min((c + 1) * chunk, B))
-    res = {k: np.concatenate([o[k] for o in outs])[:B] for k in outs[0]}
-
-    growth = res["growth_rate"]
-    status = np.where(growth > rate_tol, 3, np.where(growth < -rate_tol, 1, 2))
-    status = np.where(res["settled"], 0, status)
-    status = np.where(res["blew_up"], 4, status).astype(np.int8)
-    no_cycle = (status == 0) | (status == 4)
-    pitch = np.where(no_cycle, np.nan, res["pitch"])
-    radius = np.where(no_cycle, 0.0, np.nan_to_num(res["spiral_radius"], nan=0.0))
-
-    def shaped(x):
-        return x.reshape(shape + x.shape[1:])
-
-    cases = {k: shaped(v[:B]) for k, v in flat.items()}
-    return SweepResult(
-        shape=shape,
-        cases=cases,
-        curvature=shaped(res["curvature"]),
-        final_direction=shaped(res["final_direction"]),
-        final_tilt=shaped(res["final_tilt"]),
-        growth_rate=shaped(growth),
-        amplitude=shaped(res["amplitude"]),
-        status=shaped(status),
-        contact_fraction=shaped(res["contact_fraction"]),
-        max_contact_force=shaped(res["max_contact_force"]),
-        ncp_residual_max=shaped(res["ncp_residual_max"]),
-        blew_up=shaped(res["blew_up"]),
-        blowup_at=shaped(res["blowup_at"]),
-        pitch=shaped(pitch),
-        curvature_amplitude=shaped(res["curvature_amplitude"]),
-        spiral_radius=shaped(radius),
-        circularity=shaped(res["circularity"]),
-        saturated_fraction=shaped(res["saturated_fraction"]),
-        max_gauge_force=shaped(res["max_gauge_force"]),
+    description = dict(
+        segments=list(segments), dtype=dtype.name, cases=cases.describe(), forces=_describe_pytree(forces),
+        length=float(length), steps_per_unit=int(steps_per_unit), window_steps=w, blowup=float(blowup),
+        rate_tol=float(rate_tol), ncp_sweeps=int(ncp_sweeps), ncp_polish=int(ncp_polish), checkpoint=repr(checkpoint),
+        contact_smoothing=_describe_pytree(contact_smoothing), clearance_profile=_describe_pytree(clearance_profile),
+        kinematics=repr(kin), initial=_describe_pytree((initial_inclination, initial_bit_inclination, initial_azimuth)),
+        chunk_size=chunk,
     )
+    from ._store import fingerprint
+
+    token = fingerprint(description)
+    # NumPy leaves: a JAX array unpickled on a worker whose x64 is off would lose its float64
+    host = lambda x: jax.tree_util.tree_map(lambda a: np.asarray(a) if isinstance(a, jax.Array) else a, x)
+    spec = _Spec(token, bool(jax.config.read("jax_enable_x64")), tuple(segments), dtype.name, host(rss), float(length),
+                 int(steps_per_unit), int(ncp_sweeps), int(ncp_polish), gauge, w, float(blowup), float(rate_tol),
+                 host(contact_smoothing), host(clearance_profile), kin, host(initial_inclination),
+                 host(initial_bit_inclination), host(initial_azimuth), checkpoint, chunk)
+    one = cases.block(0, 1)
+    layout = dict(leaves={k: list(v.shape[1:]) for k, v in one.items()},
+                  metrics={k: [2] if k in _PLANES else [m] if k in _PER_STAB_METRICS else [] for k in METRICS})
+    manifest = dict(format="bpm_jax.sweep/1", fingerprint=token, description=description,
+                    code_version=_code_version(), n_cases=B, shape=list(cases.shape), chunk_size=chunk,
+                    n_chunks=n_chunks, swept=list(cases.swept), layout=layout,
+                    grid_axes=[[name, np.asarray(v).tolist()] for name, v in cases.grid_axes],
+                    created=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+
+    def bounds(c):
+        return c * chunk, min((c + 1) * chunk, B)
+
+    if store is None:
+        runner = _Runner(spec, devices)
+        report = _Progress(B, progress)
+        parts = []
+        for c in range(n_chunks):
+            a, b = bounds(c)
+            leaves = cases.block(a, b)
+            parts.append(_chunk_columns(a, leaves, runner(leaves)))
+            report(b)
+        cols = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        return _result_from_columns(manifest, cols)
+
+    from ._store import Store
+
+    st = Store.open(store, manifest, resume)
+    done = st.done()
+    todo = [c for c in range(n_chunks) if c not in done]
+    report = _Progress(B, progress, done=sum(bounds(c)[1] - bounds(c)[0] for c in done))
+    if cluster is None:
+        runner = _Runner(spec, devices)
+        finished = report.done0
+        for c in todo:
+            a, b = bounds(c)
+            leaves = cases.block(a, b)
+            st.write(c, _chunk_columns(a, leaves, runner(leaves)))
+            finished += b - a
+            report(finished)
+    else:
+        from ._cluster import run_chunks
+
+        run_chunks(cluster, spec, st, todo, cases, bounds, report)
+    if not collect:
+        return Path(store)
+    return _result_from_columns(st.manifest, st.columns())
