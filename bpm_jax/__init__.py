@@ -38,6 +38,12 @@ from ._exact import exact_step as exact_step
 from ._exact import high_side_toolface as high_side_toolface
 from ._exact import init_exact_state as init_exact_state
 from ._exact import initial_frame as initial_frame
+from ._formats import SurveyReference as SurveyReference
+from ._formats import convert_azimuth as convert_azimuth
+from ._formats import read_survey_las as read_survey_las
+from ._formats import read_survey_witsml as read_survey_witsml
+from ._formats import write_survey_las as write_survey_las
+from ._formats import write_survey_witsml as write_survey_witsml
 from ._inverse import DirectionRecord as DirectionRecord
 from ._inverse import FitResult as FitResult
 from ._inverse import PlanResult as PlanResult
