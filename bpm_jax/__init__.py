@@ -52,6 +52,7 @@ from ._inverse import fit_params as fit_params
 from ._inverse import plan_rss as plan_rss
 from ._limit_cycle import WAVE_STATUS as WAVE_STATUS
 from ._limit_cycle import RotatingWave as RotatingWave
+from ._limit_cycle import rotating_waves as rotating_waves
 from ._limit_cycle import spiral_branch as spiral_branch
 from ._limit_cycle import spiral_limit_cycle as spiral_limit_cycle
 from ._observers import FinalState as FinalState

@@ -36,9 +36,9 @@ import numpy as np
 from ._implicit import implicit_root
 from ._options import _check_int
 from ._params import Params, _values
-from ._stability import _E_PLUS, _delta, _law_matrix, critical_eta_pi
+from ._stability import _E_PLUS, _dde_matrices, _delta, _generator_of, _law_matrix, critical_eta_pi
 
-__all__ = ["RotatingWave", "spiral_limit_cycle", "spiral_branch", "WAVE_STATUS"]
+__all__ = ["RotatingWave", "spiral_limit_cycle", "spiral_branch", "rotating_waves", "WAVE_STATUS"]
 
 #: Meaning of `RotatingWave.status` (an integer index into this tuple).
 WAVE_STATUS = (
@@ -47,6 +47,7 @@ WAVE_STATUS = (
     "above_onset",  # ηΠ ≥ ηΠ*: the straight hole is stable, no saturated spiral is born there
     "not_converged",  # Newton did not converge along the continuation
     "negative_gain",  # converged to a < 0: not a saturated gauge (Λ ≥ 0 is violated)
+    "empty",  # an unused slot of `rotating_waves` (fewer waves than max_waves in the range)
 )
 
 
@@ -66,7 +67,14 @@ class RotatingWave(NamedTuple):
       These are the quantities `sweep` measures on a settled run (its `pitch`,
       `curvature_amplitude`, `spiral_radius`, `amplitude`, `max_gauge_force`);
     - `residual`: |D₊(iω; a)| at the root; `converged`, `status` (index into
-      `WAVE_STATUS`, see `status_name`).
+      `WAVE_STATUS`, see `status_name`);
+    - `rightmost`: the rightmost non-trivial characteristic root of the wave's
+      linearisation in the co-rotating frame (complex, per ℓ1; see
+      `bpm_jax._limit_cycle._wave_spectrum`); `stable`: its real part is negative, so
+      the spiral attracts nearby holes; `multiplier`: ``|exp(rightmost · pitch)|``, the
+      largest non-trivial Floquet multiplier's modulus (per turn of the spiral);
+      `trivial_residual`: how far the five structural roots (0, ±iω twice) of the
+      discretisation are from their exact values (a check of its resolution).
     """
 
     eta_pi: jax.Array
@@ -83,6 +91,10 @@ class RotatingWave(NamedTuple):
     residual: jax.Array
     converged: Any
     status: Any
+    rightmost: Any = None
+    stable: Any = None
+    multiplier: Any = None
+    trivial_residual: Any = None
 
     def status_name(self):
         """`status` as names (numpy array of str, or a str for a single wave)."""
@@ -95,15 +107,24 @@ class RotatingWave(NamedTuple):
         return self.spiral_radius * scales.length
 
 
+def _iso(params: Params) -> Params:
+    """The parameters the wave's linear law uses: ideal stabilizers (held at the
+    centre), no gravity."""
+    return params._replace_unchecked(weight=jnp.zeros_like(params.weight))
+
+
+def _block_of(law, segments, omega):
+    """``e₊ᴴ Δ(iω) e₊`` of a law matrix (2 × 2 complex), ω signed."""
+    D = _delta(law, segments, 1j * omega)
+    E = jnp.asarray(_E_PLUS, D.dtype)
+    return E.conj().T @ D @ E
+
+
 def _whirl_block(params: Params, x):
     """``e₊ᴴ Δ(iω; a) e₊`` (2 × 2 complex, on the forward-whirl components (V, W) of
     the hole and bit directions) at ``x = (ω, a)``, ω signed (ω < 0: the backward whirl)."""
-    # ideal stabilizers (held at the centre), no gravity: the isotropic linear law
-    law = _law_matrix(params._replace_unchecked(weight=jnp.zeros_like(params.weight)), "ideal", 0.0, None,
-                      gauge_gain=x[1])
-    D = _delta(law, params.segments, 1j * x[0])
-    E = jnp.asarray(_E_PLUS, D.dtype)
-    return E.conj().T @ D @ E
+    law = _law_matrix(_iso(params), "ideal", 0.0, None, gauge_gain=x[1])
+    return _block_of(law, params.segments, x[0])
 
 
 def _wave_residual(params: Params, x):
@@ -122,31 +143,120 @@ def _amplitudes(params: Params, x, tilt):
     return tilt * jnp.abs(V) / jnp.abs(W - V)
 
 
-@functools.partial(jax.jit, static_argnames=("steps", "iterations"))
-def _wave(params: Params, eta_star, omega_star, *, steps, iterations):
+def _rotation(angle):
+    c, s = jnp.cos(angle), jnp.sin(angle)
+    return jnp.stack([jnp.stack([c, -s], -1), jnp.stack([s, c], -1)], -2)
+
+
+def _corotating_generator(params: Params, omega, a, order):
+    """The pseudospectral generator of the wave's linearisation in the co-rotating frame.
+
+    Write each lateral pair of the lab-frame perturbation as ``R(ωξ) y(ξ)``. The
+    isotropic part of the linear model commutes with rotations, so in ``y`` it keeps
+    constant coefficients, with each delayed value rotated back, ``A_k → A_k R(−ω s̃_k)``,
+    and the derivative shifted by ``ωJ``. The saturated gauge is constant in this
+    frame: |ψ| = ψ* holds (no radial perturbation, the reaction's size is free) and
+    across ψ the reaction turns with it, G = Λ ψ/|ψ|, a gain a = Λ/ψ* (the wall-contact
+    tangent of a circle of radius ψ*). With the base tilt along plane 2 the tilt
+    responds to the cutters' force F0 only across, ``δψ = e₃ e₃ᵀ δF0 / (ηΠ cos ϖ + a)``.
+    """
+    dt = jnp.result_type(float)
+    den = params.eta_pi * jnp.cos(params.walk) + a
+    tilt_map = jnp.zeros((2, 2), dt).at[1, 1].set(1 / den)
+    law = _law_matrix(_iso(params), "ideal", 0.0, None, tilt_map=tilt_map)
+    A = _dde_matrices(law, params.segments)
+    seg = jnp.asarray(params.segments, dt)
+    lags = jnp.concatenate([jnp.zeros(1, dt), jnp.cumsum(seg)])
+    eye = jnp.eye(2, dtype=dt)
+    back = jax.vmap(lambda t: jnp.kron(eye, _rotation(-omega * t)))(lags)
+    A = jnp.einsum("kab,kbc->kac", A, back)
+    J = jnp.array([[0.0, -1.0], [1.0, 0.0]], dt)
+    A = A.at[0].add(-omega * jnp.kron(eye, J))
+    return _generator_of(A, params.segments, order)
+
+
+def _wave_spectrum(params: Params, omega, a, order):
+    """Rightmost non-trivial root of the co-rotating linearisation, and the largest
+    distance of the structural roots from their exact values.
+
+    Five roots are structural: 0 (the wave's phase: a rotation of the spiral about its
+    axis is the same spiral drilled later) and ±iω twice (a rigid rotation of the whole
+    hole and the integral's constant, the lab frame's double root s = 0 seen from the
+    rotating frame). They are removed by nearest match before taking the rightmost."""
+    ev = jnp.linalg.eigvals(_corotating_generator(params, omega, a, order))
+    taken = jnp.zeros(ev.shape, bool)
+    worst = jnp.zeros((), ev.real.dtype)
+    for target in (0.0, 1.0, 1.0, -1.0, -1.0):
+        d = jnp.where(taken, jnp.inf, jnp.abs(ev - 1j * target * omega))
+        k = jnp.argmin(d)
+        taken = taken.at[k].set(True)
+        worst = jnp.maximum(worst, d[k])
+    re = jnp.where(taken, -jnp.inf, ev.real)
+    return ev[jnp.argmax(re)], worst
+
+
+def _newton(p: Params, x, iterations, tol):
+    """Newton's method on the wave residual from `x`, on constants: the root, whether
+    it converged, and the Jacobian there."""
+    dt = x.dtype
+
+    def body(_, c):
+        x, step, J = c
+        J, r = jax.jacfwd(lambda z: (lambda v: (v, v))(_wave_residual(p, z)), has_aux=True)(x)
+        step = jnp.linalg.solve(J, r)
+        ok = jnp.all(jnp.isfinite(step))
+        return jnp.where(ok, x - step, x), jnp.where(ok, step, jnp.inf), J
+
+    init = (x, jnp.full((2,), jnp.inf, dt), jnp.eye(2, dtype=dt))
+    x, step, J = jax.lax.fori_loop(0, iterations, body, init)
+    return x, jnp.all(jnp.abs(step) <= tol * (1 + jnp.abs(x))) & jnp.all(jnp.isfinite(x)), J
+
+
+def _tol(dt):
+    return 0.1 * jnp.sqrt(jnp.finfo(dt).eps)
+
+
+def _finish(params: Params, x, ok, J, onset, status, order) -> RotatingWave:
+    """The `RotatingWave` of a converged root ``x = (ω signed, a)`` (NaN where `status`
+    is not "spiral"): the implicit-function derivative, the amplitudes for |ψ| = ψ*,
+    the co-rotating stability."""
+    dt = x.dtype
+    const = jax.tree_util.tree_map(jax.lax.stop_gradient, params)
+    x_safe = jnp.where(ok, x, jnp.stack([1.0, 1.0]).astype(dt))
+    J_safe = jnp.where(ok, J, jnp.eye(2, dtype=dt))
+    x_out = implicit_root(_wave_residual, x_safe, J_safe, params)
+    residual = jnp.max(jnp.abs(_wave_residual(const, x_safe)))
+    sense = jnp.sign(x_safe[0])
+    omega = jnp.abs(x_out[0])
+    a = x_out[1]
+    tilt = jnp.asarray(params.tilt_limit, dt)
+    amp = _amplitudes(params, x_out, tilt)
+    root, trivial = _wave_spectrum(const, x_safe[0], x_safe[1], order)
+    good = status == 0
+    nan = jnp.asarray(jnp.nan, dt)
+    pick = lambda v: jnp.where(good, v, nan)
+    return RotatingWave(
+        eta_pi=jnp.asarray(params.eta_pi, dt), onset=onset, omega=pick(omega), pitch=pick(2 * jnp.pi / omega),
+        sense=pick(sense), gauge_gain=pick(a), gauge_force=pick(a * tilt), tilt_amplitude=pick(tilt),
+        direction_amplitude=pick(amp), curvature_amplitude=pick(omega * amp), spiral_radius=pick(amp / omega),
+        residual=jnp.where(ok, residual, jnp.inf), converged=ok, status=status.astype(jnp.int32),
+        rightmost=jnp.where(good, root, jnp.asarray(jnp.nan, root.dtype)), stable=good & (root.real < 0),
+        multiplier=pick(jnp.exp(root.real * 2 * jnp.pi / jnp.abs(x_safe[0]))), trivial_residual=pick(trivial))
+
+
+@functools.partial(jax.jit, static_argnames=("steps", "iterations", "order"))
+def _wave(params: Params, eta_star, omega_star, *, steps, iterations, order):
     dt = jnp.result_type(float)
     const = jax.tree_util.tree_map(jax.lax.stop_gradient, params)
     eta_star = jax.lax.stop_gradient(jnp.asarray(eta_star, dt))
     omega_star = jax.lax.stop_gradient(jnp.asarray(omega_star, dt))
     target = jnp.asarray(const.eta_pi, dt)
-    tol = 0.1 * jnp.sqrt(jnp.finfo(dt).eps)
+    tol = _tol(dt)
 
     # the sense: which whirl the Hopf pair (ω*, a = 0) belongs to
     d_fwd = jnp.linalg.det(_whirl_block(const._replace_unchecked(eta_pi=eta_star), jnp.stack([omega_star, 0.0])))
     d_bwd = jnp.linalg.det(_whirl_block(const._replace_unchecked(eta_pi=eta_star), jnp.stack([-omega_star, 0.0])))
     sense = jnp.where(jnp.abs(d_fwd) <= jnp.abs(d_bwd), 1.0, -1.0).astype(dt)
-
-    def newton(p, x):
-        def body(_, c):
-            x, step, J = c
-            J, r = jax.jacfwd(lambda z: (lambda v: (v, v))(_wave_residual(p, z)), has_aux=True)(x)
-            step = jnp.linalg.solve(J, r)
-            ok = jnp.all(jnp.isfinite(step))
-            return jnp.where(ok, x - step, x), jnp.where(ok, step, jnp.inf), J
-
-        init = (x, jnp.full((2,), jnp.inf, dt), jnp.eye(2, dtype=dt))
-        x, step, J = jax.lax.fori_loop(0, iterations, body, init)
-        return x, jnp.all(jnp.abs(step) <= tol * (1 + jnp.abs(x))), J
 
     # continuation from the Hopf point to the target ηΠ, each step's Newton started
     # from the previous root
@@ -154,34 +264,74 @@ def _wave(params: Params, eta_star, omega_star, *, steps, iterations):
 
     def cont(c, eta):
         x, ok, _ = c
-        x, conv, J = newton(const._replace_unchecked(eta_pi=eta), x)
+        x, conv, J = _newton(const._replace_unchecked(eta_pi=eta), x, iterations, tol)
         return (x, ok & conv, J), None
 
     x0 = jnp.stack([sense * omega_star, jnp.zeros((), dt)])
     (x, ok, J), _ = jax.lax.scan(cont, (x0, jnp.isfinite(eta_star), jnp.eye(2, dtype=dt)), etas)
-    residual = jnp.max(jnp.abs(_wave_residual(const, x)))
-    ok = ok & jnp.all(jnp.isfinite(x))
-    x_safe = jnp.where(ok, x, jnp.stack([sense, 1.0]).astype(dt))
-    J_safe = jnp.where(ok, J, jnp.eye(2, dtype=dt))
-    x_out = implicit_root(_wave_residual, x_safe, J_safe, params)
-    omega = jnp.abs(x_out[0])
-    a = x_out[1]
-    tilt = jnp.asarray(params.tilt_limit, dt)
-    amp = _amplitudes(params, x_out, tilt)
     status = jnp.where(~jnp.isfinite(eta_star), 1, jnp.where(target >= eta_star, 2,
-                                                                jnp.where(~ok, 3, jnp.where(a < 0, 4, 0))))
-    good = status == 0
-    nan = jnp.asarray(jnp.nan, dt)
-    pick = lambda v: jnp.where(good, v, nan)
-    return RotatingWave(
-        eta_pi=target, onset=eta_star, omega=pick(omega), pitch=pick(2 * jnp.pi / omega), sense=pick(sense),
-        gauge_gain=pick(a), gauge_force=pick(a * tilt), tilt_amplitude=pick(tilt), direction_amplitude=pick(amp),
-        curvature_amplitude=pick(omega * amp), spiral_radius=pick(amp / omega), residual=residual,
-        converged=ok, status=status.astype(jnp.int32))
+                                                                jnp.where(~ok, 3, jnp.where(x[1] < 0, 4, 0))))
+    return _finish(params, x, ok, J, eta_star, status, order)
+
+
+@functools.partial(jax.jit, static_argnames=("n", "max_waves", "iterations", "order"))
+def _waves(params: Params, lo, hi, *, n, max_waves, iterations, order):
+    """Every rotating wave with lo ≤ |ω| ≤ hi (both senses), at most `max_waves`.
+
+    For fixed ω the gauge enters D₊(iω; a) only through the tilt law's factor κ =
+    ηΠ e^{−iϖ} + a (ψ = F0/κ on the forward whirl), and D₊ is affine in 1/κ (the
+    2 × 2 block's hole-direction row is, its rate row does not involve κ). Two
+    evaluations, at a = 0 and a = 1, give it, and the gain that zeroes it,
+    ``a(ω) = −B/A − ηΠ e^{−iϖ}``, in closed form. A wave is a real gain: the roots of
+    Im a(ω), bracketed on a grid of `n` frequencies per sense and refined by Newton's
+    method on (ω, a) (which also removes the grid's spurious sign changes at the poles
+    of a(ω))."""
+    dt = jnp.result_type(float)
+    const = jax.tree_util.tree_map(jax.lax.stop_gradient, params)
+    lo = jax.lax.stop_gradient(jnp.asarray(lo, dt))
+    hi = jax.lax.stop_gradient(jnp.asarray(hi, dt))
+    iso = _iso(const)
+    law0 = _law_matrix(iso, "ideal", 0.0, None, gauge_gain=jnp.zeros((), dt))
+    law1 = _law_matrix(iso, "ideal", 0.0, None, gauge_gain=jnp.ones((), dt))
+    k0 = const.eta_pi * jnp.exp(-1j * const.walk)
+    half = lo + (hi - lo) * jnp.arange(n, dtype=dt) / (n - 1)
+    grid = jnp.stack([-half, half])  # (2, n): backward then forward whirl, |ω| increasing
+
+    def gain(om):
+        d0 = jnp.linalg.det(_block_of(law0, const.segments, om))
+        d1 = jnp.linalg.det(_block_of(law1, const.segments, om))
+        B = (d0 - d1) / (1 / k0 - 1 / (k0 + 1))
+        A = d0 - B / k0
+        return -B / A - k0
+
+    a = jax.vmap(jax.vmap(gain))(grid)
+    im = a.imag
+    t = im[:, :-1] / (im[:, :-1] - im[:, 1:])
+    crossing = (jnp.sign(im[:, :-1]) != jnp.sign(im[:, 1:])) & jnp.isfinite(t)
+    om0 = grid[:, :-1] + t * (grid[:, 1:] - grid[:, :-1])
+    a0 = a.real[:, :-1] + t * (a.real[:, 1:] - a.real[:, :-1])
+    # physical side (Λ ≥ 0) up to the grid's interpolation error; bounded (not a pole)
+    scale = jnp.abs(const.eta_pi)
+    keep = crossing & (a0 > -1e-3 * scale) & (jnp.abs(a0) < 1e3 * (1 + scale))
+    order_key = jnp.where(keep, om0, jnp.inf).ravel()
+    idx = jnp.argsort(order_key)[:max_waves]
+    used = jnp.isfinite(order_key[idx])
+    starts = jnp.stack([om0.ravel()[idx], a0.ravel()[idx]], -1)
+    tol = _tol(dt)
+    x, conv, J = jax.vmap(lambda x0: _newton(const, x0, iterations, tol))(starts)
+    # a pole's false bracket, or two brackets refining to one wave: keep the first
+    same = jnp.abs(x[:, None, 0] - x[None, :, 0]) <= 1e-6 * (1 + jnp.abs(x[:, None, 0]))
+    earlier = jnp.tril(same & (used & conv)[None, :], k=-1)
+    dup = jnp.any(earlier, axis=1)
+    inside = (jnp.abs(x[:, 0]) >= lo * (1 - 1e-9)) & (jnp.abs(x[:, 0]) <= hi * (1 + 1e-9))
+    ok = used & conv & ~dup & inside
+    status = jnp.where(~used | (used & conv & (dup | ~inside)), 5, jnp.where(~conv, 3, jnp.where(x[:, 1] < 0, 4, 0)))
+    nan = jnp.full((), jnp.nan, dt)
+    return jax.vmap(lambda xk, okk, Jk, sk: _finish(params, xk, okk, Jk, nan, sk, order))(x, ok, J, status)
 
 
 def spiral_limit_cycle(params: Params, *, steps: int = 16, iterations: int = 12,
-                       onset: Any = None) -> RotatingWave:
+                       onset: Any = None, order: int = 48) -> RotatingWave:
     """The saturated spiral born at the Hopf onset, followed down to ``params.eta_pi``.
 
     For ideal stabilizers (every non-ideal clearance 0), no gravity (``weight`` 0)
@@ -198,24 +348,32 @@ def spiral_limit_cycle(params: Params, *, steps: int = 16, iterations: int = 12,
     parameters, to skip its search (e.g. inside a vmap over ηΠ only); by default it
     is computed.
 
+    The wave's stability comes from the roots of its linearisation in the co-rotating
+    frame (a linear delay equation with constant coefficients there), discretised
+    like `generator_matrix` with `order` Chebyshev intervals: `rightmost`, `stable`,
+    `multiplier`. They carry no derivative.
+
     Traced values are not checked: the wave holds the stabilizers at the hole centre and
     leaves gravity out whatever the clearance and weight.
 
     Jittable and vmappable over every traced parameter (ηΠ, ε, Δ, walk, flip, ψ*);
     differentiable by the implicit function theorem at the root, so d(pitch)/d(walk)
     is one `jax.grad`. Not yet covered: non-ideal stabilizers that float or stay on the
-    wall all around the cycle, the stability (Floquet) of the wave, and cycles that are
-    not rotating waves (gravity, a steering force, planar rippling): those need the
-    shooting method of the limit-cycle roadmap; the function refuses them.
+    wall all around the cycle, and cycles that are not rotating waves (gravity, a
+    steering force, planar rippling): those need the shooting method of the
+    limit-cycle roadmap; the function refuses them. `rotating_waves` lists every wave
+    at the parameters' ηΠ, not only the branch born at the onset.
     """
     steps, iterations = _check_wave(params, steps, iterations)
+    order = _check_int("order", order, 8)
     if onset is None:  # the branch's start only: no derivative flows through the search
         onset = critical_eta_pi(jax.tree_util.tree_map(jax.lax.stop_gradient, params), "ideal")
     hp = onset
-    return _wave(params, hp.eta_pi, hp.omega, steps=steps, iterations=iterations)
+    return _wave(params, hp.eta_pi, hp.omega, steps=steps, iterations=iterations, order=order)
 
 
-def spiral_branch(params: Params, fractions: Any = None, *, steps: int = 16, iterations: int = 12) -> RotatingWave:
+def spiral_branch(params: Params, fractions: Any = None, *, steps: int = 16, iterations: int = 12,
+                  order: int = 48) -> RotatingWave:
     """The rotating-wave branch at ηΠ = `fractions` × ηΠ* (default 24 values from 0.3
     to 0.99): one onset search, then `spiral_limit_cycle` vmapped over ηΠ. Returns a
     `RotatingWave` whose fields have one value per fraction (`eta_pi` the ηΠ values),
@@ -224,10 +382,40 @@ def spiral_branch(params: Params, fractions: Any = None, *, steps: int = 16, ite
     if fr.ndim != 1 or fr.size == 0 or not np.all(np.isfinite(fr)) or np.any(fr <= 0):
         raise ValueError(f"fractions must be a non-empty 1-D array of positive numbers, got {fr!r}")
     _check_wave(params, steps, iterations)
+    order = _check_int("order", order, 8)
     hp = critical_eta_pi(jax.tree_util.tree_map(jax.lax.stop_gradient, params), "ideal")
     etas = jnp.asarray(fr, dtype=jnp.result_type(float)) * hp.eta_pi
     return jax.vmap(lambda e: spiral_limit_cycle(params._replace_unchecked(eta_pi=e), steps=steps,
-                                                 iterations=iterations, onset=hp))(etas)
+                                                 iterations=iterations, onset=hp, order=order))(etas)
+
+
+def rotating_waves(params: Params, omega_range: tuple[float, float] = (0.2, 40.0), *, n: int = 800,
+                   max_waves: int = 8, iterations: int = 12, order: int = 48) -> RotatingWave:
+    """Every saturated spiral at ``params.eta_pi`` whose frequency |ω| lies in
+    `omega_range` (per ℓ1), in both rotation senses: several coexist, and
+    `spiral_limit_cycle` follows only the one born at the onset.
+
+    Same assumptions as `spiral_limit_cycle` (ideal stabilizers, no gravity, no RSS
+    force, a tilt limit). For each ω the gauge gain that makes the forward-whirl
+    characteristic function vanish has a closed form (`bpm_jax._limit_cycle._waves`);
+    the waves are where it is real and ≥ 0, bracketed on `n` frequencies per sense and
+    refined by Newton's method. Returns a `RotatingWave` with a leading axis of
+    `max_waves` slots, sorted by signed ω (``ω · sense``, backward whirl first); unused
+    slots have status "empty" and NaN values; a wave whose refined gain came out
+    negative is reported as "negative_gain". Each wave has its co-rotating stability
+    (`stable`, `rightmost`), so the attractors are the stable ones. `onset` is NaN
+    (no continuation). Jittable and vmappable; the waves' values carry the implicit
+    derivative like `spiral_limit_cycle`'s.
+    """
+    _check_wave(params, iterations, iterations)
+    n = _check_int("n", n, 8)
+    max_waves = _check_int("max_waves", max_waves, 1)
+    iterations = _check_int("iterations", iterations, 1)
+    order = _check_int("order", order, 8)
+    lo, hi = (float(v) for v in omega_range)
+    if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo < hi):
+        raise ValueError(f"omega_range must be (lo, hi) with 0 < lo < hi, finite, got {omega_range!r}")
+    return _waves(params, lo, hi, n=n, max_waves=max_waves, iterations=iterations, order=order)
 
 
 def _check_wave(params: Params, steps, iterations):

@@ -185,7 +185,7 @@ def _characteristic_jit(params, s, contact, inclination, tangent, segs):
     return _delta(law, params.segments if segs is None else segs, s)
 
 
-def _law_matrix(params, contact, inclination, tangent, segments=None, gauge_gain=None):
+def _law_matrix(params, contact, inclination, tangent, segments=None, gauge_gain=None, tilt_map=None):
     """The linearised bit law as one real matrix ``L`` (4, 2n + 2): ``(dθ0/dξ, Θ0) =
     L (chords, w)`` (`_linear_law` is linear, so this is exact and its complex
     extension is the same matrix)."""
@@ -194,7 +194,7 @@ def _law_matrix(params, contact, inclination, tangent, segments=None, gauge_gain
 
     def f(z):
         rate, direction = _linear_law(params, z[:2 * n].reshape(n, 2), z[2 * n:], contact, inclination, tangent,
-                                      segments, gauge_gain)
+                                      segments, gauge_gain, tilt_map)
         return jnp.concatenate([rate, direction])
 
     return jax.jacfwd(f)(jnp.zeros(2 * n + 2, dt))
@@ -219,7 +219,7 @@ def _delta(law, segments, s):
     return jnp.concatenate([top, bottom], axis=0)
 
 
-def _linear_law(params, chords, w, contact, inclination, tangent, segments=None, gauge_gain=None):
+def _linear_law(params, chords, w, contact, inclination, tangent, segments=None, gauge_gain=None, tilt_map=None):
     """Linearised bit law for chord-mean perturbations `chords` (n, 2) and bit
     perturbation `w` (2,): returns (dθ0/dξ, Θ0), both linear in the inputs.
 
@@ -230,7 +230,9 @@ def _linear_law(params, chords, w, contact, inclination, tangent, segments=None,
 
     `gauge_gain` a (`bpm_jax._limit_cycle`): a saturated gauge whose reaction is the
     constant gain G = aψ, so the cutters' law is ``(ηΠ R(−ϖ) + a) ψ = F0``; ``None``
-    (default) is the law without it.
+    (default) is the law without it. `tilt_map` M (2, 2), instead: the tilt is ``ψ =
+    M F0`` (a saturated gauge linearised about a rotating wave, in its co-rotating
+    frame: stiff along ψ, gain a across it).
     """
     m = params.n_nonideal
     dt = chords.dtype
@@ -257,6 +259,8 @@ def _linear_law(params, chords, w, contact, inclination, tangent, segments=None,
     r = bha_statics(segments, g, zr, params.rss_position, load, fc)
     # the bit law of the simulator; the cutters carry F0 + F_g when the gauge is loaded
     rate = bit_rate(r.bit_moment, params.eta_pi, params.epsilon, params.flip)
+    if tilt_map is not None:
+        return rate, w - tilt_map @ (r.bit_force + f_gauge)
     if gauge_gain is None:
         return rate, hole_direction(w, r.bit_force + f_gauge, params.eta_pi, params.walk)
     # ψ = (α + βJ)⁻¹ F0 = (α F0 − β J F0)/(α² + β²), ηΠ R(−ϖ) + a = α + βJ
@@ -377,7 +381,11 @@ def _generator_jit(params, contact, inclination, tangent, segs, order):
 
 
 def _generator(law, segments, order):
-    A = _dde_matrices(law, segments)
+    return _generator_of(_dde_matrices(law, segments), segments, order)
+
+
+def _generator_of(A, segments, order):
+    """The pseudospectral generator of ``x' = Σ_k A_k x(ξ − s̃_k)`` (`_dde_matrices`)."""
     seg = jnp.asarray(segments, A.dtype)
     lags = jnp.concatenate([jnp.zeros(1, A.dtype), jnp.cumsum(seg)])
     _, D, L = _chebyshev(order, lags[-1], lags)

@@ -41,10 +41,26 @@ def _below_onset(kw, frac=0.6):
     return p.replace(eta_pi=frac * float(hp.eta_pi)), hp
 
 
-def _measured(p, spu, pitch):
+def _decay(gauge, spu, after=0.0):
+    """Rate and angular frequency at which the gauge force |G(ξ)| settles on its final
+    value: a line through log|G − G∞| at the local maxima of the deviation (between
+    1e-9 and 1e-3 of G∞, after ξ = `after`), and π over the maxima's mean spacing.
+    |G| does not change when the spiral is turned or drilled later, so it sees only the
+    wave's non-trivial modes, at their co-rotating frequencies."""
+    g = np.linalg.norm(np.asarray(gauge), axis=1)
+    x = np.arange(len(g)) / spu
+    d = np.abs(g - g[-1])
+    peaks = np.where((d[1:-1] > d[:-2]) & (d[1:-1] >= d[2:]))[0] + 1
+    sel = peaks[(d[peaks] < 1e-3 * g[-1]) & (d[peaks] > 1e-9 * g[-1]) & (x[peaks] > after)]
+    assert len(sel) > 10
+    return np.polyfit(x[sel], np.log(d[sel]), 1)[0], np.pi / np.mean(np.diff(x[sel]))
+
+
+def _measured(p, spu, pitch, tr=None):
     """Pitch, direction radius, gauge force and sense of the settled `simulate` run."""
     h = 1 / spu
-    tr = bpm.simulate(p, jnp.zeros(2), 160.0, spu, initial_bit_inclination=jnp.array([1e-3, 0.0]))
+    if tr is None:
+        tr = bpm.simulate(p, jnp.zeros(2), 160.0, spu, initial_bit_inclination=jnp.array([1e-3, 0.0]))
     w = 40 * spu
     psi = np.asarray(tr.bit_tilt)[-w:]
     chords = np.linalg.norm(np.diff(np.asarray(tr.hole_direction)[-w:], axis=0), axis=1)
@@ -52,7 +68,8 @@ def _measured(p, spu, pitch):
     angle = np.unwrap(np.arctan2(psi[:, 1], psi[:, 0]))
     gauge = np.linalg.norm(np.asarray(tr.gauge_force)[-w:], axis=1)
     return dict(pitch=_period(psi[:, 0], h), radius=radius, gauge=gauge, tilt=np.linalg.norm(psi, axis=1),
-                sense=np.sign(angle[-1] - angle[0]))
+                sense=np.sign(angle[-1] - angle[0]), omega=(angle[-1] - angle[0]) / ((len(angle) - 1) * h),
+                decay=_decay(tr.gauge_force, spu))
 
 
 @pytest.fixture(scope="module")
@@ -65,12 +82,18 @@ def waves():
     return out
 
 
+@pytest.fixture(scope="module")
+def settled(waves):
+    """Per case: `_measured` of a 160-ℓ1 run at 50 steps per ℓ1 from a small tilt."""
+    return {name: _measured(p, 50, float(w.pitch)) for name, (p, _, w) in waves.items()}
+
+
 @pytest.mark.parametrize("name", sorted(CASES))
-def test_rotating_wave_is_the_cycle_simulate_settles_on(name, waves):
+def test_rotating_wave_is_the_cycle_simulate_settles_on(name, waves, settled):
     p, _, wave = waves[name]
     assert wave.status_name() == "spiral" and bool(wave.converged)
     assert float(wave.gauge_gain) > 0 and float(wave.residual) < 1e-10
-    sim = _measured(p, 50, float(wave.pitch))
+    sim = settled[name]
     # a saturated, circular spiral: |ψ| = ψ*, constant chords
     np.testing.assert_allclose(sim["tilt"], TILT, rtol=1e-12)
     assert np.ptp(sim["radius"]) < 1e-9 * sim["radius"].mean()
@@ -92,6 +115,68 @@ def test_rotating_wave_is_the_cycle_simulate_settles_on(name, waves):
         e25 = abs(_measured(p, 25, float(wave.pitch))["pitch"] / float(wave.pitch) - 1)
         e50 = abs(sim["pitch"] / float(wave.pitch) - 1)
         assert 6.0 < e25 / e50 < 10.0, (e25, e50)
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_wave_stability_is_the_rate_simulate_settles_at(name, waves, settled):
+    # the rightmost non-trivial root of the co-rotating linearisation against the rate
+    # and frequency at which the nonlinear rollout's gauge force settles
+    _, _, wave = waves[name]
+    root = complex(wave.rightmost)
+    assert bool(wave.stable) and root.real < 0
+    rate, freq = settled[name]["decay"]
+    np.testing.assert_allclose(rate, root.real, rtol=2e-3)
+    np.testing.assert_allclose(freq, abs(root.imag), rtol=2e-3)
+    np.testing.assert_allclose(float(wave.multiplier), np.exp(root.real * float(wave.pitch)), rtol=1e-12)
+    assert float(wave.trivial_residual) < 1e-5
+
+
+def test_coexisting_waves_of_both_senses_each_attract(waves, settled):
+    # n2 below onset has two saturated spirals of opposite senses, both stable: the
+    # small-tilt start settles on the onset branch's, a rotating RSS kick in the other
+    # sense (released after 15 ℓ1) on the other, each at its own pitch, gauge force
+    # and predicted decay rate
+    p, _, onset_wave = waves["n2"]
+    ws = bpm.rotating_waves(p)
+    names = ws.status_name()
+    k = np.where(names == "spiral")[0]
+    assert len(k) == 2 and set(np.asarray(ws.sense)[k]) == {-1.0, 1.0}
+    assert np.all(names[len(k):] == "empty") and np.all(np.asarray(ws.residual)[k] < 1e-10)
+    same = k[np.asarray(ws.sense)[k] == float(onset_wave.sense)][0]
+    other = k[np.asarray(ws.sense)[k] != float(onset_wave.sense)][0]
+    for f in ("pitch", "gauge_gain", "curvature_amplitude"):
+        np.testing.assert_allclose(float(getattr(ws, f)[same]), float(getattr(onset_wave, f)), rtol=1e-10)
+    assert bool(ws.stable[same]) and bool(ws.stable[other])
+    spu, om = 50, float(ws.omega[other]) * float(ws.sense[other])
+    xi = np.arange(160 * spu) / spu
+    kick = 0.002 * np.stack([np.cos(om * xi), np.sin(om * xi)], 1) * (xi < 15.0)[:, None]
+    tr = bpm.simulate(p, jnp.asarray(kick), 160.0, spu)
+    sim = _measured(p, spu, float(ws.pitch[other]), tr)
+    # the rotation rate of ψ (the crossing-based pitch of this short window is biased
+    # by 7e-5 here; the rate converges at third order: 6.6e-5 at 25 steps, 8.0e-6 at 50)
+    np.testing.assert_allclose(sim["omega"], om, rtol=2e-5)
+    np.testing.assert_allclose(sim["gauge"].mean(), float(ws.gauge_force[other]), rtol=1e-3)
+    rate, freq = _decay(tr.gauge_force, spu, after=15.0)
+    np.testing.assert_allclose(rate, complex(ws.rightmost[other]).real, rtol=2e-3)
+    np.testing.assert_allclose(freq, abs(complex(ws.rightmost[other]).imag), rtol=2e-3)
+
+
+def test_waves_scale_with_the_tilt_limit_and_one_is_unstable(waves):
+    # homogeneity: ψ* enters only through |ψ| = ψ*, so amplitudes scale with it and
+    # the pitch, gain and stability do not change; n3 has a third, unstable wave
+    p, _, _ = waves["n3"]
+    ws = bpm.rotating_waves(p)
+    ws2 = bpm.rotating_waves(p.replace(tilt_limit=2 * TILT))
+    k = np.where(ws.status_name() == "spiral")[0]
+    assert len(k) == 3 and list(np.asarray(ws.stable)[k]) == [True, True, False]
+    for f in ("pitch", "gauge_gain", "sense"):
+        np.testing.assert_allclose(np.asarray(getattr(ws2, f))[k], np.asarray(getattr(ws, f))[k], rtol=1e-12)
+    for f in ("direction_amplitude", "curvature_amplitude", "spiral_radius", "gauge_force"):
+        np.testing.assert_allclose(np.asarray(getattr(ws2, f))[k], 2 * np.asarray(getattr(ws, f))[k], rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(ws2.rightmost)[k], np.asarray(ws.rightmost)[k], rtol=1e-9)
+    # the onset branch's wave is one of them
+    w = waves["n3"][2]
+    assert np.min(np.abs(np.asarray(ws.pitch)[k] - float(w.pitch))) < 1e-10 * float(w.pitch)
 
 
 def test_both_senses_occur(waves):
