@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 import uuid
 import xml.parsers.expat
 from typing import TYPE_CHECKING, Any, NamedTuple
@@ -287,9 +288,13 @@ def write_survey_las(path: str | os.PathLike, survey: Survey, *, reference: Surv
     las.append_curve("EW", L(survey.east), unit=las_unit, descr="east displacement")
     las.append_curve("DLS", np.asarray(convert(np.asarray(survey.dls, dtype=float), "°/30m", dls_name)),
                      unit=dls_name.replace("°", "DEG").upper(), descr="dogleg severity")
+    # LAS 2.0 (~W STEP): the depth increment, or 0 when it is not constant (lasio would
+    # write the first increment, which a reader of an irregular survey must not trust)
+    steps = np.diff(L(md))
+    step = float(steps[0]) if steps.size and np.allclose(steps, steps[0], rtol=1e-12, atol=0.0) else 0.0
     path = os.fspath(path)
     with open(path, "w", encoding="utf-8", newline="\n") as fh:
-        las.write(fh, version=2.0, wrap=False, fmt="%.15g")
+        las.write(fh, version=2.0, wrap=False, fmt="%.15g", STEP=step)
     return path
 
 
@@ -376,7 +381,7 @@ def read_survey_witsml(path: str | os.PathLike, *, azimuth: str | None = "true",
         raise ValueError(f"{path}, line {aziref.line}: AziRef {aziref.text.strip()!r} is not true, grid or magnetic north")
     decl = root.find("MagDeclUsed")
     conv = root.find("GridConUsed")
-    conv = root.find("GridConvUsed") if conv is None else conv  # WITSML 2.1's name
+    conv = root.find("GridConvUsed") if conv is None else conv  # a spelling some writers use (not the schema's)
     md, inc, azi, lines = [], [], [], []
     first = {}
     md_datum, tvd_datum_f = "RKB", "RKB"
@@ -418,7 +423,10 @@ def write_survey_witsml(path: str | os.PathLike, survey: Survey, *, reference: S
 
     `reference`, `depth_unit` (``"m"`` or ``"ft"``) and `dls_unit` as for
     `write_survey_las`. The datum's elevation is written into the citation's
-    description only (WITSML keeps it with the well). Returns the path written.
+    description only (WITSML keeps it with the well). The elements follow the order of
+    the schema's sequences (Citation, GrowingStatus, MdMn, MdMx, MagDeclUsed,
+    GridConUsed, AziRef, the stations, Wellbore; per station TypeTrajStation, Md, Tvd,
+    Incl, Azi, DispNs, DispEw, Dls). Returns the path written.
     """
     ref = (reference or SurveyReference()).checked()
     du = _length_unit(depth_unit, "depth_unit")
@@ -437,25 +445,27 @@ def write_survey_witsml(path: str | os.PathLike, survey: Survey, *, reference: S
     out = ['<?xml version="1.0" encoding="utf-8"?>',
            f'<Trajectory xmlns="{WITSML_NS}" xmlns:eml="{EML_NS}" uuid="{uuid.uuid4()}" schemaVersion="2.0">',
            "  <eml:Citation>", f"    <eml:Title>{escape(title)}</eml:Title>",
-           "    <eml:Originator>bpm_jax</eml:Originator>", "    <eml:Format>bpm_jax</eml:Format>",
+           "    <eml:Originator>bpm_jax</eml:Originator>",
+           f"    <eml:Creation>{time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())}</eml:Creation>",
+           "    <eml:Format>bpm_jax</eml:Format>",
            f"    <eml:Description>{escape(ref.md_datum)} at {ref.datum_elevation:.6g} m above MSL</eml:Description>",
            "  </eml:Citation>",
-           "  <Wellbore>", "    <eml:ContentType>application/x-witsml+xml;version=2.0;type=Wellbore</eml:ContentType>",
-           f"    <eml:Title>{escape(wellbore)}</eml:Title>", f"    <eml:Uuid>{uuid.uuid5(uuid.NAMESPACE_URL, wellbore)}</eml:Uuid>",
-           "  </Wellbore>", "  <GrowingStatus>inactive</GrowingStatus>",
+           "  <GrowingStatus>inactive</GrowingStatus>",
            f"  <MdMn {md_attr}>{L(md[0]):.15g}</MdMn>", f"  <MdMx {md_attr}>{L(md[-1]):.15g}</MdMx>",
            f'  <MagDeclUsed uom="dega">{ref.declination_deg:.15g}</MagDeclUsed>',
            f'  <GridConUsed uom="dega">{ref.grid_convergence_deg:.15g}</GridConUsed>',
            f"  <AziRef>{_AZIREF[ref.azimuth]}</AziRef>"]
+    # the schema's sequence: TypeTrajStation, Md, Tvd, Incl, Azi, DispNs, DispEw, Dls
     for k in range(md.size):
         inc, azi, tvd, n, e = (c[k] for c in cols)
-        out += [f'  <TrajectoryStation uid="stn-{k + 1}">', f"    <Md {md_attr}>{L(md[k]):.15g}</Md>",
-                "    <TypeTrajStation>unknown</TypeTrajStation>",
+        out += [f'  <TrajectoryStation uid="stn-{k + 1}">', "    <TypeTrajStation>MD INCL and AZI</TypeTrajStation>",
+                f"    <Md {md_attr}>{L(md[k]):.15g}</Md>", f"    <Tvd {tvd_attr}>{L(tvd):.15g}</Tvd>",
                 f'    <Incl uom="dega">{inc:.15g}</Incl>', f'    <Azi uom="dega">{azi:.15g}</Azi>',
-                f"    <Tvd {tvd_attr}>{L(tvd):.15g}</Tvd>", f'    <DispNs uom="{du}">{L(n):.15g}</DispNs>',
-                f'    <DispEw uom="{du}">{L(e):.15g}</DispEw>', f'    <Dls uom="{dls_uom}">{dls[k]:.15g}</Dls>',
-                "  </TrajectoryStation>"]
-    out.append("</Trajectory>")
+                f'    <DispNs uom="{du}">{L(n):.15g}</DispNs>', f'    <DispEw uom="{du}">{L(e):.15g}</DispEw>',
+                f'    <Dls uom="{dls_uom}">{dls[k]:.15g}</Dls>', "  </TrajectoryStation>"]
+    out += ["  <Wellbore>", "    <eml:ContentType>application/x-witsml+xml;version=2.0;type=Wellbore</eml:ContentType>",
+            f"    <eml:Title>{escape(wellbore)}</eml:Title>",
+            f"    <eml:Uuid>{uuid.uuid5(uuid.NAMESPACE_URL, wellbore)}</eml:Uuid>", "  </Wellbore>", "</Trajectory>"]
     path = os.fspath(path)
     with open(path, "w", encoding="utf-8", newline="\n") as fh:
         fh.write("\n".join(out) + "\n")

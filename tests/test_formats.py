@@ -7,12 +7,14 @@ uom values), in feet with magnetic and grid north, so every conversion shows.
 """
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 import bpm_jax as bpm
 from bpm_jax._formats import (
+    WITSML_NS,
     SurveyReference,
     convert_azimuth,
     read_survey_las,
@@ -154,6 +156,36 @@ def test_round_trips(tmp_path, unit):
         np.testing.assert_allclose(np.asarray(tr.tvd) - np.asarray(s.tvd), 30.0, atol=1e-9)
     text = (tmp_path / "s.las").read_text()
     assert "AZIREF" in text and "GRID" in text and ("DEPT.F" in text) == (unit == "ft")
+
+
+def test_written_files_follow_the_specifications(tmp_path):
+    # an irregular survey (30 m, then 45 m): LAS 2.0 ~W STEP must then be 0; WITSML 2.0's
+    # Trajectory and TrajectoryStation are xs:sequence, so the element order is the schema's
+    s = bpm.survey_from_stations(np.array([0.0, 30.0, 75.0]), np.array([0.0, 2.0, 5.0]), np.array([0.0, 10.0, 12.0]))
+    text = Path(write_survey_las(tmp_path / "s.las", s)).read_text()
+    step = next(line for line in text.splitlines() if line.startswith("STEP"))
+    assert float(step.split(":")[0].split()[-1]) == 0.0
+    uniform = bpm.survey_from_stations(np.array([0.0, 30.0, 60.0]), np.zeros(3), np.zeros(3))
+    text = Path(write_survey_las(tmp_path / "u.las", uniform, depth_unit="ft")).read_text()
+    step = next(line for line in text.splitlines() if line.startswith("STEP"))
+    assert float(step.split(":")[0].split()[-1]) == pytest.approx(30 / FT, rel=1e-12)
+    import xml.etree.ElementTree as ET
+
+    root = ET.parse(write_survey_witsml(tmp_path / "s.xml", s)).getroot()
+    local = [c.tag.rsplit("}", 1)[-1] for c in root]
+    trajectory = ["Citation", "GrowingStatus", "DTimTrajStart", "DTimTrajEnd", "MdMn", "MdMx", "ServiceCompany",
+                  "MagDeclUsed", "GridConUsed", "AziVertSect", "DispNsVertSectOrig", "DispEwVertSectOrig",
+                  "Definitive", "Memory", "FinalTraj", "AziRef", "TrajectoryStation", "Wellbore", "ParentTrajectory"]
+    station = ["ManuallyEntered", "Target", "DTimStn", "TypeTrajStation", "TypeSurveyTool", "CalcAlgorithm", "Md",
+               "Tvd", "Incl", "Azi", "Mtf", "Gtf", "DispNs", "DispEw", "VertSect", "Dls"]
+    assert [trajectory.index(t) for t in local] == sorted(trajectory.index(t) for t in local)
+    assert {"Citation", "GrowingStatus", "Wellbore"} <= set(local) and local.count("TrajectoryStation") == 3
+    citation = [c.tag.rsplit("}", 1)[-1] for c in root[0]]
+    assert citation[:4] == ["Title", "Originator", "Creation", "Format"]  # eml 2.1 AbstractCitation's required four
+    for st in root.iter(f"{{{WITSML_NS}}}TrajectoryStation"):
+        tags = [c.tag.rsplit("}", 1)[-1] for c in st]
+        assert [station.index(t) for t in tags] == sorted(station.index(t) for t in tags)
+        assert tags[0] == "TypeTrajStation"
 
 
 @pytest.mark.parametrize("edit, match", [
