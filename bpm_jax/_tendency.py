@@ -84,6 +84,10 @@ def tendency_columns(deck: BhaDeck | str, *, weight_on_bit=None, rss_force=None,
     inc = math.radians(d.get("inclination_deg", 0.0) if inclination_deg is None else inclination_deg)
     red0 = reduce_deck(deck)
     stab_blade = [c.extra["blade_od"] for c in deck.components if c.type == "stabilizer"]
+    if "gauge" in sweeps and len(stab_blade) < 2:
+        raise DeckError(f"[tendency] gauge: a gauge sweep needs a non-ideal near-bit stabilizer; the deck's only "
+                        f"stabilizer ({red0.stabilizer_names[0]!r}) is the model's ideal one, whose clearance is "
+                        "not modelled")
     W0, F0 = d["weight_on_bit"], d.get("rss_force", 0.0)
     tf = math.radians(d.get("rss_toolface_deg", 0.0))
     bit = {k: d[k] for k in ("eta", "chi", "epsilon", "walk_deg", "flip_deg") if k in d}

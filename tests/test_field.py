@@ -319,7 +319,8 @@ weight_on_bit = [40.0, 80.0]
 
 
 def hand_steady(p, f2, inc):
-    """Steady (κ, ψ) of a one-stabilizer BHA in plane 2 from the independent beam:
+    """Steady (κ, ψ) of a one-stabilizer BHA in plane 2 from the independent beam, and the
+    ideal stabilizer's reaction there:
     bit force F0 and moment m0 are affine in (κ, ψ) through g = −κ/2 − ψ (the chord mean
     of Θ = κξ + c over [0, 1] is Θ0 − κ/2); the bit law is ηΠψ = F0, εηΠκ = −m0."""
     q = np.array([-float(p.weight) * math.sin(inc), 0.0])
@@ -333,7 +334,10 @@ def hand_steady(p, f2, inc):
     r0 = laws(0.0, 0.0)
     J = np.stack([laws(1.0, 0.0) - r0, laws(0.0, 1.0) - r0], axis=1)
     kappa, psi = np.linalg.solve(J, -r0)
-    return kappa, psi, r0
+    # the ideal stabilizer's reaction from the same beam at the solution
+    ideal = beam_solve((1.0,), np.array([[-kappa / 2 - psi, 0.0]]), np.array([f2, 0.0]), delta, q,
+                       np.zeros((0, 2)))["ideal_force"]
+    return kappa, psi, ideal
 
 
 def test_tendency_of_a_one_stabilizer_bha_matches_the_hand_solution():
@@ -347,16 +351,14 @@ def test_tendency_of_a_one_stabilizer_bha_matches_the_hand_solution():
         W, F = row["weight_on_bit_kN"] * 1e3, row["rss_force_kN"] * 1e3
         setup = bpm.from_physical(**red.physical(), weight_on_bit=W, eta=30.0, epsilon=0.1)
         ell, Fs = float(setup.scales.length), float(setup.scales.force)
-        kappa, psi, _ = hand_steady(setup.params, F / Fs, inc)
+        kappa, psi, ideal = hand_steady(setup.params, F / Fs, inc)
         per100ft = kappa / ell * 30.48 * 180 / math.pi
         assert row["build_deg_per_100ft"] == pytest.approx(per100ft, rel=1e-8, abs=1e-12)
         assert row["build_deg_per_30m"] == pytest.approx(per100ft * 30 / 30.48, rel=1e-8, abs=1e-12)
         assert row["walk_deg_per_100ft"] == pytest.approx(0.0, abs=1e-12)
-        # the bit's side force: ηΠψ (the bit law) in kN; the stabilizer's: the balance of the rest
+        # the bit's side force: ηΠψ (the bit law) in kN; the ideal stabilizer's: the beam's reaction there
         assert row["side_force_bit_kN"] == pytest.approx(abs(float(setup.params.eta_pi) * psi) * Fs / 1e3, rel=1e-8)
-        q = float(setup.params.weight) * math.sin(inc)
-        want = abs(-float(setup.params.eta_pi) * psi - F / Fs + q)
-        assert row["side_force_stabilizer_3_kN"] == pytest.approx(want * Fs / 1e3, rel=1e-8)
+        assert row["side_force_stabilizer_3_kN"] == pytest.approx(float(np.hypot(*ideal)) * Fs / 1e3, rel=1e-8)
     # more RSS force builds more; without it gravity drops the hole, less so at a higher WOB
     b = df["build_deg_per_100ft"].to_numpy()
     assert b[3] > b[2] and b[4] > b[3] and b[1] < 0 and b[0] < b[1]
@@ -377,6 +379,9 @@ def test_tendency_command_prints_and_plots(tmp_path, capsys):
     header = csv[1].split(",")
     j = header.index("build_deg_per_30m")
     np.testing.assert_allclose([float(r.split(",")[j]) for r in csv[2:]], cols["build_deg_per_30m"][2:], rtol=1e-5)
+    # a gauge sweep of a deck whose only stabilizer is the ideal one would change nothing
+    with pytest.raises(_deck.DeckError, match="gauge sweep needs a non-ideal"):
+        _tendency.tendency_columns(_deck.parse_deck(ONE_STAB), gauge=[0.2159, 0.21], units="si")
     bad = tmp_path / "bad.toml"
     bad.write_text(ONE_STAB.replace('type = "rss"', 'type = "RSS"'))
     assert main(["tendency", str(bad)]) == 2
