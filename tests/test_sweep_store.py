@@ -178,6 +178,13 @@ def test_samples_are_scipys_draws_in_any_chunking(method):
         parts = [fresh.values(a, b) for a, b in reversed(list(zip(cuts[:-1], cuts[1:])))][::-1]
         for k in want:
             np.testing.assert_array_equal(np.concatenate([p[k] for p in parts]), whole[k])
+    if method != "random":
+        # the designs' defining property, independently of SciPy: every column puts exactly
+        # one point in each of the n strata [i/n, (i+1)/n) (Latin hypercube; a scrambled
+        # Sobol set of n = 2^5 points is a (0, 5, 1)-net in each coordinate)
+        strata = np.floor(s.unit(0, n) * n).astype(int)
+        for j in range(d):
+            np.testing.assert_array_equal(np.sort(strata[:, j]), np.arange(n))
     other = bpm.Samples(n, _dists(), method=method, seed=seed + 1).values(0, n)
     assert not np.allclose(other["eta_pi"], whole["eta_pi"])
 
