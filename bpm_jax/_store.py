@@ -13,7 +13,7 @@ Every file is written to a hidden temporary name in the folder and renamed (atom
 POSIX), so an interrupted sweep leaves whole chunks only. A chunk counts as done when
 its bytes match the checksum in its name, its Parquet footer reads, and its metadata
 names this sweep's fingerprint and chunk; anything else is deleted and recomputed on
-resume. Parquet readers skip names starting with ``_`` or ``.``, so
+resume (which also removes the temporary files of a killed writer). Parquet readers skip names starting with ``_`` or ``.``, so
 ``pandas.read_parquet(PATH)`` reads the chunks directly.
 """
 
@@ -89,6 +89,17 @@ def _differences(a, b, prefix=""):
     return [] if a == b else [prefix.rstrip(".")]
 
 
+def _read_manifest(mpath: Path) -> dict:
+    try:
+        m = json.loads(mpath.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"{str(mpath)!r} is not a readable sweep manifest ({e}); the chunks cannot be "
+                         "trusted without it: start the sweep in a new store") from None
+    if not isinstance(m, dict):
+        raise ValueError(f"{str(mpath)!r} is not a sweep manifest (a JSON object)")
+    return m
+
+
 class Store:
     """The folder of one sweep's chunks (module docstring)."""
 
@@ -106,7 +117,7 @@ class Store:
         path = Path(path)
         mpath = path / MANIFEST
         if mpath.exists():
-            old = json.loads(mpath.read_text())
+            old = _read_manifest(mpath)
             if not resume:
                 raise ValueError(f"sweep store {str(path)!r} exists already: pass resume=True (CLI --resume) to "
                                  "continue it, or choose a new path")
@@ -119,6 +130,8 @@ class Store:
             if old.get("code_version") != manifest["code_version"]:
                 warnings.warn(f"resuming {str(path)!r}, written by {old.get('code_version')}, with "
                               f"{manifest['code_version']}", stacklevel=3)
+            for tmp in path.glob(".tmp-*"):  # left by a process killed mid-write (nothing writes now)
+                tmp.unlink(missing_ok=True)
             return cls(path, old)
         if path.exists() and any(not p.name.startswith(".") for p in path.iterdir()):
             raise ValueError(f"sweep store {str(path)!r} is a non-empty folder without a {MANIFEST}")
@@ -132,7 +145,7 @@ class Store:
         mpath = path / MANIFEST
         if not mpath.exists():
             raise ValueError(f"{str(path)!r} is not a sweep store (no {MANIFEST})")
-        m = json.loads(mpath.read_text())
+        m = _read_manifest(mpath)
         if m.get("format") != FORMAT:
             raise ValueError(f"{str(path)!r} is not a bpm_jax sweep store of format {FORMAT}")
         return cls(path, m)

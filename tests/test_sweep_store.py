@@ -124,8 +124,15 @@ def test_corrupted_or_partial_chunks_are_recomputed(ref, tmp_path):
     calls = []
     got = bpm.sweep(P, RSS, L, SPU, grid=GRID, store=path, resume=True, progress=lambda d, t: calls.append(d), **KW)
     assert calls == [4, 6]  # chunks 0 and 2 again (chunk 1 was kept)
+    assert not list(path.glob(".tmp-*"))  # the killed run's temp file is gone
     _equal(got, ref)
     _equal(bpm.load_sweep(path), ref)
+    # a damaged manifest is named, not a JSONDecodeError from deep inside
+    (path / "_manifest.json").write_text('{"format": "bpm_jax.sweep/1", "finger')
+    with pytest.raises(ValueError, match="not a readable sweep manifest"):
+        bpm.load_sweep(path)
+    with pytest.raises(ValueError, match="not a readable sweep manifest"):
+        bpm.sweep(P, RSS, L, SPU, grid=GRID, store=path, resume=True, **KW)
 
 
 def test_rss_scale_is_the_force_schedule_times_the_factor(ref):
