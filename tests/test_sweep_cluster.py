@@ -46,7 +46,8 @@ def test_two_workers_equal_the_single_process_sweep(client, tmp_path):
     ref = bpm.sweep(P, RSS, L, SPU, grid=grid, **KW)
     got = bpm.sweep(P, RSS, L, SPU, grid=grid, store=tmp_path / "s", cluster=client, **KW)
     _equal(got, ref)
-    # both workers took part (each task is a chunk on some worker)
+    # the cluster still has its two worker processes (which of them ran which chunk is
+    # the scheduler's choice; the killed-worker test below needs both)
     assert len(client.nthreads()) == 2
     # a seeded sample: the same cases and metrics on 2 processes as on 1
     s = bpm.Samples(7, {"eta_pi": bpm.Uniform(0.15, 0.45), "clearance": bpm.Uniform(0.0, 1e-2)}, "random", seed=5)
