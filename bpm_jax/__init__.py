@@ -22,6 +22,16 @@ from ._bha import green as green
 from ._bit import bit_rate as bit_rate
 from ._bit import hole_direction as hole_direction
 from ._bit import rotate as rotate
+from ._closed_loop import ClosedLoopOnset as ClosedLoopOnset
+from ._closed_loop import closed_loop_abscissa as closed_loop_abscissa
+from ._closed_loop import closed_loop_critical_eta_pi as closed_loop_critical_eta_pi
+from ._closed_loop import closed_loop_generator as closed_loop_generator
+from ._closed_loop import closed_loop_matrix as closed_loop_matrix
+from ._closed_loop import closed_loop_roots as closed_loop_roots
+from ._control import Actuator as Actuator
+from ._control import Controller as Controller
+from ._control import PIDHold as PIDHold
+from ._control import Sensor as Sensor
 from ._deck import BhaDeck as BhaDeck
 from ._deck import BhaDeckWarning as BhaDeckWarning
 from ._deck import Component as Component

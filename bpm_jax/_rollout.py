@@ -9,11 +9,12 @@ import jax
 import jax.numpy as jnp
 
 from ._actuation import per_step_forces
+from ._control import Controller, check_controller, loop_force, loop_init, loop_record
 from ._exact import ExactTrajectory
 from ._observers import Context, Observer, SaveAll, StabilityMetrics
 from ._options import DEFAULT_STEPS_PER_UNIT, _check_walls, _chunk_size, _n_steps
 from ._params import Params
-from ._step import _model, make_grid
+from ._step import _as_direction, _model, make_grid
 from ._trajectory import Trajectory
 from .contact import check_smoothing
 from .kinematics import Angles, Exact, Kinematics, as_kinematics
@@ -44,6 +45,7 @@ def simulate(
     initial_azimuth: ArrayLike = 0.0,
     rss_frame: Literal["transported", "high_side"] = "transported",
     observer: Observer | None = None,
+    controller: Controller | None = None,
 ) -> Any:  # Trajectory, or ExactTrajectory for kinematics="exact"; what `observer` returns
     """Simulate the hole drilled from ξ = 0 to ξ = `length`.
 
@@ -106,6 +108,15 @@ def simulate(
       axis; memory O(1) in the length, e.g. for gradients of an end state).
       `bpm_jax.StabilityMetrics(window, blowup)`: `sweep`'s metrics of this one run
       (`bpm_jax._observers` documents the interface for your own).
+    - `controller`: ``None`` (default: open loop, the forces of `rss`) or a
+      controller (`bpm_jax.PIDHold`) that closes the loop: at each survey station
+      it reads the hole direction at its sensor offset behind the bit (a whole
+      number of steps, from a ring buffer of the drilled hole's directions, noisy
+      with a PRNG key) and commands a force, added to `rss` (then a feed-forward)
+      and limited by its `Actuator`; `bpm_jax._control` documents the loop. Its
+      gains are leaves (vmap, grad); the trajectory's ``rss_force`` is the applied
+      force. Works with both kinematics and every wall (with ``"exact"`` the force
+      is in that kinematics' `rss_frame`, so use ``"high_side"`` away from vertical).
 
     **Returns:** a `Trajectory` (an `ExactTrajectory` for the exact kinematics) with
     ``N + 1`` samples, or what `observer` returns. Works under `jax.jit`
@@ -122,6 +133,10 @@ def simulate(
     chunk = _chunk_size(checkpoint, N)
     _check_walls(params, clearance_profile, contact_smoothing)
     obs = _check_observer(observer, N)
+    if controller is not None:
+        check_controller(controller, grid.steps_per_unit)
+        return _simulate(params, rss, start, grid, N, dtype, chunk, check_smoothing(contact_smoothing),
+                         clearance_profile, kin, obs, controller)
     return _simulate(params, rss, start, grid, N, dtype, chunk, check_smoothing(contact_smoothing), clearance_profile,
                      kin, obs)
 
@@ -252,15 +267,19 @@ _SAVE_ALL = SaveAll()
 
 @functools.partial(jax.jit, static_argnums=(3, 4, 5, 6, 9, 10))
 def _simulate(params, rss, start, grid, N, dtype, chunk=None, smoothing=None, profile=None, kin: Kinematics = _ANGLES,
-              observer: Observer = _SAVE_ALL):
+              observer: Observer = _SAVE_ALL, controller: Controller | None = None):
     """The one rollout: `kin`'s state and step scanned over the per-step forces, the
     walls and contact solve of `_model` inside every step, and `observer` recording
-    (the trajectory by default, `bpm_jax._observers`)."""
+    (the trajectory by default, `bpm_jax._observers`). A `controller` (a traced
+    pytree; ``None`` is open loop) sets each step's force from the delayed hole
+    directions (`bpm_jax._control`)."""
     remat = chunk is not None  # a checkpointed rollout stores only each step's inputs
     forces = per_step_forces(rss, N, grid.h, dtype)
     ctx = Context(grid, N, dtype, kin, start)
-    carry = _depend_on((kin.init(params, grid, start, dtype), observer.init(ctx)), (params, rss, start))
     model = _model(params, grid, dtype, smoothing, profile)
+    if controller is not None:
+        return _closed_loop(params, rss, start, grid, N, dtype, chunk, kin, observer, controller, forces, ctx, model)
+    carry = _depend_on((kin.init(params, grid, start, dtype), observer.init(ctx)), (params, rss, start))
 
     def body(c, f):
         st, acc = c
@@ -271,4 +290,33 @@ def _simulate(params, rss, start, grid, N, dtype, chunk=None, smoothing=None, pr
     (final, acc), saved = _scan_steps(body, carry, forces, chunk)
     last = kin.step(params, model, final, forces[-1], False)[1]
     f_all = jnp.concatenate([forces, forces[-1:]], axis=0)
+    return observer.finalize(acc, saved, last, f_all, ctx)
+
+
+def _floating_leaves(tree):
+    return [x for x in jax.tree_util.tree_leaves(tree)
+            if hasattr(x, "dtype") and jnp.issubdtype(x.dtype, jnp.floating)]
+
+
+def _closed_loop(params, rss, start, grid, N, dtype, chunk, kin, observer, controller, forces, ctx, model):
+    """The rollout's body with the loop of `bpm_jax._control` around each step: the
+    scan runs over the feed-forward forces and also stores the applied ones."""
+    remat = chunk is not None
+    initial = _as_direction(start[0], dtype)  # the straight hole before ξ = 0, in the angle view
+    loop = loop_init(controller, grid, dtype, initial)
+    carry = _depend_on((kin.init(params, grid, start, dtype), observer.init(ctx), loop),
+                       (params, rss, start, _floating_leaves(controller)))
+
+    def body(c, f_ff):
+        st, acc, lp = c
+        f, lp = loop_force(controller, grid, lp, f_ff, st.index, dtype)
+        st2, out = kin.step(params, model, st, f, remat)
+        lp = loop_record(lp, st.index, kin.directions(out, start)[0])
+        acc, saved = observer.update(acc, out, st.index, ctx)
+        return (st2, acc, lp), (saved, f)
+
+    (final, acc, lp), (saved, applied) = _scan_steps(body, carry, forces, chunk)
+    f_last, _ = loop_force(controller, grid, lp, forces[-1], final.index, dtype)
+    last = kin.step(params, model, final, f_last, False)[1]
+    f_all = jnp.concatenate([applied, f_last[None]], axis=0)
     return observer.finalize(acc, saved, last, f_all, ctx)

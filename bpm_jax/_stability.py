@@ -219,7 +219,8 @@ def _delta(law, segments, s):
     return jnp.concatenate([top, bottom], axis=0)
 
 
-def _linear_law(params, chords, w, contact, inclination, tangent, segments=None, gauge_gain=None, tilt_map=None):
+def _linear_law(params, chords, w, contact, inclination, tangent, segments=None, gauge_gain=None, tilt_map=None,
+                rss_force=None):
     """Linearised bit law for chord-mean perturbations `chords` (n, 2) and bit
     perturbation `w` (2,): returns (dθ0/dξ, Θ0), both linear in the inputs.
 
@@ -233,6 +234,9 @@ def _linear_law(params, chords, w, contact, inclination, tangent, segments=None,
     (default) is the law without it. `tilt_map` M (2, 2), instead: the tilt is ``ψ =
     M F0`` (a saturated gauge linearised about a rotating wave, in its co-rotating
     frame: stiff along ψ, gain a across it).
+
+    `rss_force` (2,): an RSS force perturbation (linear in it too; ``None`` is zero),
+    for the closed-loop analysis (`bpm_jax._closed_loop`).
     """
     m = params.n_nonideal
     dt = chords.dtype
@@ -241,7 +245,8 @@ def _linear_law(params, chords, w, contact, inclination, tangent, segments=None,
     zr = jnp.zeros((2,), dtype=dt)
     g = chords - w[None, :]
     load = jnp.stack([-params.weight * jnp.cos(inclination) * chords[0, 0], 0.0 * chords[0, 0]])
-    free = bha_statics(segments, g, zr, params.rss_position, load, zf)
+    f_rss = zr if rss_force is None else rss_force
+    free = bha_statics(segments, g, f_rss, params.rss_position, load, zf)
     f_gauge = zr
     if contact == "ideal" and m:
         C = jnp.asarray(contact_compliance(segments), dtype=dt)
@@ -256,7 +261,7 @@ def _linear_law(params, chords, w, contact, inclination, tangent, segments=None,
             f_gauge = rows[m]
     else:
         fc = zf
-    r = bha_statics(segments, g, zr, params.rss_position, load, fc)
+    r = bha_statics(segments, g, f_rss, params.rss_position, load, fc)
     # the bit law of the simulator; the cutters carry F0 + F_g when the gauge is loaded
     rate = bit_rate(r.bit_moment, params.eta_pi, params.epsilon, params.flip)
     if tilt_map is not None:
