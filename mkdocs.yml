@@ -26,6 +26,7 @@ nav:
   - CLI and scenario files:
       - Commands and outputs: cli.md
       - Scenario keys: scenario-keys.md
+  - Closed-loop steering: steering.md
   - Beyond model D: beyond-model-d.md
   - Validation: validation.md
   - Benchmarks:
