@@ -124,7 +124,7 @@ class StabilityMetrics(Observer):
             ncp=zero, bad=jnp.zeros((), bool), jbad=jnp.asarray(ctx.N, jnp.int32),
             # limit-cycle metrics: W1 means of κ and ψ, then crossings and extremes in W2
             Theta_prev=z2, x_prev=z2, k1=z2, psi1=z2, kmax=jnp.full(2, -jnp.inf, dtype),
-            kmin=jnp.full(2, jnp.inf, dtype), ncross=z2, tfirst=z2, tlast=z2, rmax=zero,
+            kmin=jnp.full(2, jnp.inf, dtype), ncross=z2, tfirst=z2, tlast=z2, nsame=z2, rmax=zero,
             rmin=jnp.asarray(jnp.inf, dtype), sat=zero, gmax=zero,
         )
 
@@ -146,6 +146,7 @@ class StabilityMetrics(Observer):
         x = kappa - acc["k1"] / w  # deviation from the W1 mean curvature (W1 complete in W2)
         cross = in2 & (j > j2) & (x * acc["x_prev"] < 0)
         tc = t - h * x / jnp.where(cross, x - acc["x_prev"], 1.0)
+        same = cross & (acc["ncross"] >= 2) & (jnp.mod(acc["ncross"], 2) == 0)
         r = _norm(psi - acc["psi1"] / w)
         gn = _norm(big(out.gauge_force))
         a = dict(
@@ -173,7 +174,11 @@ class StabilityMetrics(Observer):
             kmin=jnp.where(in2, jnp.minimum(acc["kmin"], kappa), acc["kmin"]),
             ncross=acc["ncross"] + cross,
             tfirst=jnp.where(cross & (acc["ncross"] == 0), tc, acc["tfirst"]),
-            tlast=jnp.where(cross, tc, acc["tlast"]),
+            # the last crossing of the first one's type (an even count after it): whole
+            # periods between them, so a window mean off the cycle's centre, which moves
+            # up- and down-crossings opposite ways, cancels
+            tlast=jnp.where(same, tc, acc["tlast"]),
+            nsame=jnp.where(same, acc["ncross"], acc["nsame"]),
             rmax=jnp.where(in2, jnp.maximum(acc["rmax"], r), acc["rmax"]),
             rmin=jnp.where(in2, jnp.minimum(acc["rmin"], r), acc["rmin"]),
             sat=acc["sat"] + in2 * (gn > 0),
@@ -193,9 +198,8 @@ class StabilityMetrics(Observer):
         growth = (jnp.log(acc["d2"] + tiny) - jnp.log(acc["d1"] + tiny)) / (w * h)
         swing = acc["kmax"] - acc["kmin"]
         c = jnp.argmax(swing)  # the plane where κ swings most
-        nc = acc["ncross"][c]
-        pitch = jnp.where(nc >= 3, 2.0 * (acc["tlast"][c] - acc["tfirst"][c]) / jnp.where(nc >= 3, nc - 1, 1.0),
-                          jnp.nan)
+        ns = acc["nsame"][c]  # half-periods between the first and the last same-type crossing
+        pitch = jnp.where(ns >= 2, 2.0 * (acc["tlast"][c] - acc["tfirst"][c]) / jnp.where(ns >= 2, ns, 1.0), jnp.nan)
         kamp = jnp.max(swing) / 2
         rmax = acc["rmax"]
         return dict(

@@ -107,8 +107,10 @@ class SweepResult:
 
     - `pitch`: period of the oscillation along the hole, in ℓ1 (times ℓ1 gives
       metres), from the mean crossings of κ in the plane where it swings most:
-      ``2 (t_last − t_first)/(crossings − 1)``. NaN with fewer than 3 crossings,
-      and for settled or blown-up cases.
+      ``2 (t_last − t_first)/k`` with t_last the last crossing of t_first's type
+      (k, even, half-periods after it, so an offset of the W1 mean from the cycle's
+      centre cancels). NaN with fewer than 3 crossings, and for settled or blown-up
+      cases.
     - `curvature_amplitude`: half the peak-to-peak κ in W2, max over the planes
       (rad per ℓ1): the dogleg oscillation.
     - `spiral_radius`: lateral amplitude of the hole axis about its mean path,
