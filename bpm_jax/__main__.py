@@ -12,9 +12,12 @@
 - ``bpm-jax stability scenario.toml [--out DIR] [--contact C]``: onset curves
   ηΠ*(walk) and ηΠ*(flip) (or the scenario's ``[stability]`` curves); writes
   ``onset_curves.csv`` and ``onset_curves.png``.
-- ``bpm-jax limit-cycle scenario.toml [--out DIR]``: the spiral branch of rotating
-  waves (`bpm_jax.spiral_branch`) of the scenario's BHA and tilt limit, ηΠ from 0.3 to
-  0.99 ηΠ*; writes ``limit_cycle.csv`` and ``limit_cycle.png``.
+- ``bpm-jax limit-cycle scenario.toml [--out DIR] [--simulations N]``: the bifurcation
+  diagram of the saturated spirals of the scenario's BHA and tilt limit: the branch born
+  at the onset (`bpm_jax.spiral_branch`, ηΠ from 0.3 to 0.99 ηΠ*) with its stability,
+  every coexisting rotating wave (`bpm_jax.rotating_waves`) at 8 of those ηΠ, and N
+  long simulations (`bpm_jax.sweep`, default 5) as dots; writes ``limit_cycle.csv``,
+  ``limit_cycle_waves.csv``, ``limit_cycle_sim.csv`` and ``limit_cycle.png``.
 
 - ``bpm-jax tendency bha.toml [--out DIR] [--units us|si]``: the steady build and walk
   tendency of a BHA deck (`bpm_jax._deck`) against WOB, RSS force and near-bit
@@ -50,6 +53,10 @@ def _parser():
         r.add_argument("scenario", help="scenario TOML file")
         r.add_argument("--out", default=None, help="output folder (default: the scenario's [output] dir)")
         r.add_argument("--quiet", action="store_true", help="no progress bar")
+        if name == "limit-cycle":
+            r.add_argument("--simulations", type=int, default=5, metavar="N",
+                           help="long simulations to overlay as dots, at N values of ηΠ below the onset "
+                                "(default 5; 0: none)")
         if name == "stability":
             r.add_argument("--contact", choices=("ideal", "free", "steady"), default=None,
                            help="linearise with ideal, free or steady-contact stabilizers (default: the "
@@ -311,16 +318,21 @@ def _stability(sc, out: Path, contact=None) -> list[Path]:
     return written
 
 
-def _limit_cycle(sc, out: Path) -> list[Path]:
+def _limit_cycle(sc, out: Path, simulations: int = 5) -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
+    import jax
+    import jax.numpy as jnp
     import matplotlib.pyplot as plt
     import numpy as np
 
     from . import plot
-    from ._limit_cycle import spiral_branch
+    from ._limit_cycle import rotating_waves, spiral_branch
+    from ._sweep import STATUS, sweep
 
+    if simulations < 0:
+        raise SystemExit(f"bpm-jax limit-cycle: --simulations must be ≥ 0, got {simulations}")
     if sc.exact or sc.options.get("clearance_profile") is not None:
         print("note: the rotating wave is computed in the angle variables with the scenario's fixed clearances")
     if np.any(np.asarray(getattr(sc.rss, "forces", sc.rss)) != 0):
@@ -329,34 +341,67 @@ def _limit_cycle(sc, out: Path) -> list[Path]:
         br = spiral_branch(sc.params)
     except ValueError as err:
         raise SystemExit(f"bpm-jax limit-cycle: {err}") from None
-    rows = []
     ell = None if sc.scales is None else float(sc.scales.length)
-    names = br.status_name()
-    for k in range(len(br.eta_pi)):
-        row = dict(eta_pi=f"{float(br.eta_pi[k]):.10g}", status=str(names[k]),
-                   pitch=f"{float(br.pitch[k]):.10g}", sense=f"{float(br.sense[k]):g}",
-                   gauge_gain=f"{float(br.gauge_gain[k]):.10g}", gauge_force=f"{float(br.gauge_force[k]):.10g}",
-                   tilt_amplitude=f"{float(br.tilt_amplitude[k]):.10g}",
-                   direction_amplitude=f"{float(br.direction_amplitude[k]):.10g}",
-                   curvature_amplitude=f"{float(br.curvature_amplitude[k]):.10g}",
-                   spiral_radius=f"{float(br.spiral_radius[k]):.10g}")
-        if ell is not None:
-            row.update(pitch_m=f"{float(br.pitch[k]) * ell:.6g}", spiral_radius_m=f"{float(br.spiral_radius[k]) * ell:.6g}",
-                       dogleg_deg_30m=f"{np.degrees(float(br.curvature_amplitude[k]) / ell) * 30:.6g}")
-        rows.append(row)
     onset = float(br.onset[0])
-    head = (f"bpm_jax limit-cycle: {sc.title}; rotating waves below the onset ηΠ* = {onset:.10g} "
-            "(ideal stabilizers, no gravity, no RSS force; stability not computed)")
+
+    def fields(w, k):
+        root = complex(w.rightmost[k])
+        row = dict(pitch=f"{float(w.pitch[k]):.10g}", sense=f"{float(w.sense[k]):g}",
+                   gauge_gain=f"{float(w.gauge_gain[k]):.10g}", gauge_force=f"{float(w.gauge_force[k]):.10g}",
+                   tilt_amplitude=f"{float(w.tilt_amplitude[k]):.10g}",
+                   direction_amplitude=f"{float(w.direction_amplitude[k]):.10g}",
+                   curvature_amplitude=f"{float(w.curvature_amplitude[k]):.10g}",
+                   spiral_radius=f"{float(w.spiral_radius[k]):.10g}", stable=str(bool(w.stable[k])),
+                   growth_rate=f"{root.real:.8g}", root_frequency=f"{abs(root.imag):.8g}",
+                   multiplier=f"{float(w.multiplier[k]):.8g}")
+        if ell is not None:
+            row.update(pitch_m=f"{float(w.pitch[k]) * ell:.6g}", spiral_radius_m=f"{float(w.spiral_radius[k]) * ell:.6g}",
+                       dogleg_deg_30m=f"{np.degrees(float(w.curvature_amplitude[k]) / ell) * 30:.6g}")
+        return row
+
+    names = br.status_name()
+    rows = [dict(eta_pi=f"{float(br.eta_pi[k]):.10g}", status=str(names[k]), **fields(br, k))
+            for k in range(len(br.eta_pi))]
+    head = (f"bpm_jax limit-cycle: {sc.title}; the spiral branch born at the onset ηΠ* = {onset:.10g} "
+            "(ideal stabilizers, no gravity, no RSS force); stable from the co-rotating linearisation")
     written = [_write_csv(out / "limit_cycle.csv", rows, head)]
+
+    # every coexisting wave at 8 of the branch's ηΠ values
+    etas = np.asarray(br.eta_pi)[np.linspace(0, len(br.eta_pi) - 1, 8).round().astype(int)]
+    ws = jax.vmap(lambda e: rotating_waves(sc.params._replace_unchecked(eta_pi=e)))(jnp.asarray(etas))
+    wnames = ws.status_name()
+    wrows = [dict(eta_pi=f"{etas[i]:.10g}", wave=str(k), **fields(jax.tree_util.tree_map(lambda v: v[i], ws), k))
+             for i in range(len(etas)) for k in range(wnames.shape[1]) if wnames[i, k] == "spiral"]
+    written.append(_write_csv(out / "limit_cycle_waves.csv", wrows,
+                              f"bpm_jax limit-cycle: {sc.title}; every rotating wave with 0.2 ≤ |ω| ≤ 40 per ℓ1"))
+
+    simulated = None
+    if simulations:
+        # long runs from a small bit tilt, reduced by sweep's limit-cycle metrics
+        se = onset * np.linspace(0.4, 0.95, simulations)
+        spu = int(sc.steps_per_unit)
+        res = sweep(sc.params, jnp.zeros(2), 150.0, spu, grid={"eta_pi": se}, window=30.0,
+                    initial_bit_inclination=jnp.asarray([1e-3, 0.0]))
+        status = np.asarray(STATUS)[np.asarray(res.status)]
+        simulated = dict(eta_pi=se, curvature_amplitude=np.asarray(res.curvature_amplitude), pitch=np.asarray(res.pitch))
+        srows = [dict(eta_pi=f"{se[k]:.10g}", status=str(status[k]), pitch=f"{simulated['pitch'][k]:.10g}",
+                      curvature_amplitude=f"{simulated['curvature_amplitude'][k]:.10g}",
+                      max_gauge_force=f"{float(res.max_gauge_force[k]):.10g}") for k in range(len(se))]
+        written.append(_write_csv(out / "limit_cycle_sim.csv", srows,
+                                  f"bpm_jax limit-cycle: {sc.title}; simulate from a 1e-3 bit tilt, 150 ℓ1 at "
+                                  f"{spu} steps per ℓ1, metrics of the last 30 ℓ1"))
+
     at = float(np.asarray(sc.params.eta_pi))
-    fig = plot.limit_cycle(br, scales=sc.scales, mark=at)
+    fig = plot.limit_cycle(br, scales=sc.scales, mark=at, waves=ws, simulated=simulated)
     fig.suptitle(sc.title, fontsize=9)
     fig.tight_layout()
     fig.savefig(out / "limit_cycle.png", dpi=110)
     plt.close(fig)
     written.append(out / "limit_cycle.png")
+    stable = np.asarray(br.stable, bool)
     print(f"{sc.title}: spiral branch below ηΠ* = {onset:.4g}, pitch {np.nanmin(br.pitch):.5g} to "
-          f"{np.nanmax(br.pitch):.5g} ℓ1 (the scenario's ηΠ = {at:.4g})")
+          f"{np.nanmax(br.pitch):.5g} ℓ1, stable at {stable.sum()} of {stable.size} ηΠ values; "
+          f"{len(wrows)} rotating waves at {len(etas)} ηΠ values (the scenario's ηΠ = {at:.4g})")
     return written
 
 
@@ -410,7 +455,7 @@ def main(argv=None) -> int:
         elif args.command == "sweep":
             paths = _sweep(sc, out, args.quiet, resume=args.resume, no_store=args.no_store, cluster=args.cluster)
         elif args.command == "limit-cycle":
-            paths = _limit_cycle(sc, out)
+            paths = _limit_cycle(sc, out, args.simulations)
         else:
             paths = _stability(sc, out, args.contact)
     for p in paths:

@@ -318,22 +318,57 @@ def onset_curve(curves, *, ax=None, pitch: bool = True, labels: Sequence[str] | 
     return fig
 
 
-def limit_cycle(branch, *, ax=None, scales=None, mark: float | None = None):
-    """The spiral branch (bifurcation diagram): dogleg amplitude and pitch of the
-    rotating waves against ηΠ, from `bpm_jax.spiral_branch`; the onset ηΠ* (where the
-    amplitude is born, with a = 0) as a dashed line and `mark` (e.g. the scenario's
-    ηΠ) as a dotted one. With `scales` (`bpm_jax.Scales`) the dogleg is in °/30 m and
-    the pitch in metres, else in rad/ℓ1 and ℓ1. Only the rotating-wave branch is drawn
-    (its stability is not computed yet). `ax`: two Axes."""
+def limit_cycle(branch, *, ax=None, scales=None, mark: float | None = None, waves=None, simulated=None):
+    """The bifurcation diagram of the saturated spirals: dogleg amplitude and pitch
+    against ηΠ.
+
+    - `branch`: the rotating waves born at the onset, from `bpm_jax.spiral_branch`;
+      drawn solid where stable and dashed where unstable (`RotatingWave.stable`);
+    - `waves` (optional): `bpm_jax.rotating_waves` vmapped over ηΠ (fields of shape
+      ``(n_eta, max_waves)``): every coexisting spiral as a marker, filled when stable
+      and open when unstable, coloured by its sense;
+    - `simulated` (optional): long simulations as dots, a mapping with ``eta_pi``,
+      ``curvature_amplitude`` and ``pitch`` (e.g. those of a `bpm_jax.sweep` over ηΠ);
+    - the onset ηΠ* (where the branch is born with a = 0) as a dashed line and `mark`
+      (e.g. the scenario's ηΠ) as a dotted one.
+
+    With `scales` (`bpm_jax.Scales`) the dogleg is in °/30 m and the pitch in metres,
+    else in rad/ℓ1 and ℓ1. `ax`: two Axes."""
+    ell = None if scales is None else float(scales.length)
+
+    def conv(kap, pitch):
+        kap, pitch = np.asarray(kap, dtype=float), np.asarray(pitch, dtype=float)
+        return (kap, pitch) if ell is None else (np.degrees(kap / ell) * 30.0, pitch * ell)
+
     eta = np.asarray(branch.eta_pi)
-    kap = np.asarray(branch.curvature_amplitude)
-    pitch = np.asarray(branch.pitch)
-    if scales is not None:
-        ell = float(scales.length)
-        kap, pitch = np.degrees(kap / ell) * 30.0, pitch * ell
+    kap, pitch = conv(branch.curvature_amplitude, branch.pitch)
+    stable = np.ones(eta.shape, bool) if branch.stable is None else np.asarray(branch.stable, bool)
     fig, axes = _axes(ax, 2, (11, 4))
-    axes[0].plot(eta, kap, "o-", ms=3, label="rotating wave (saturated spiral)")
-    axes[1].plot(eta, pitch, "o-", ms=3)
+    for a, v in zip(axes, (kap, pitch)):
+        a.plot(eta, np.where(stable, v, np.nan), "-", color="C0", lw=1.6, label="onset branch, stable")
+        if not np.all(stable):
+            a.plot(eta, np.where(stable, np.nan, v), "--", color="C0", lw=1.2, label="onset branch, unstable")
+    if waves is not None:
+        from ._limit_cycle import WAVE_STATUS
+
+        names = np.asarray(WAVE_STATUS)[np.asarray(waves.status)]
+        ok = names == "spiral"
+        we = np.broadcast_to(np.asarray(waves.eta_pi)[..., None] if np.ndim(waves.eta_pi) < np.ndim(waves.status)
+                             else np.asarray(waves.eta_pi), ok.shape)
+        wk, wp = conv(waves.curvature_amplitude, waves.pitch)
+        ws, wsense = np.asarray(waves.stable, bool), np.asarray(waves.sense)
+        for sense, colour, word in ((1.0, "C1", "+"), (-1.0, "C2", "−")):
+            for st, face, kind in ((True, colour, "stable"), (False, "none", "unstable")):
+                m = ok & (ws == st) & (wsense == sense)
+                if np.any(m):
+                    for a, v in zip(axes, (wk, wp)):
+                        a.plot(we[m], v[m], "o", ms=4.5, mfc=face, mec=colour, ls="none",
+                               label=f"rotating wave, sense {word}, {kind}")
+    if simulated is not None:
+        sk, sp = conv(simulated["curvature_amplitude"], simulated["pitch"])
+        se = np.asarray(simulated["eta_pi"], dtype=float)
+        for a, v in zip(axes, (sk, sp)):
+            a.plot(se, v, "kx", ms=6, ls="none", label="simulate (settled run)")
     onset = np.asarray(branch.onset).ravel()
     for a in axes:
         if onset.size and np.isfinite(onset[0]):
@@ -345,5 +380,5 @@ def limit_cycle(branch, *, ax=None, scales=None, mark: float | None = None):
     axes[0].set_ylim(bottom=0)
     axes[0].set_ylabel("dogleg amplitude [°/30 m]" if scales is not None else "dogleg amplitude [rad/ℓ1]")
     axes[1].set_ylabel("pitch [m]" if scales is not None else "pitch [ℓ1]")
-    axes[0].legend(fontsize=8, loc="lower left")
+    axes[0].legend(fontsize=7, loc="best")
     return fig

@@ -27,11 +27,14 @@ TILT = 0.003
 
 
 def _period(x, h):
-    """Mean period from linearly interpolated crossings of x about its mean."""
+    """Mean period from linearly interpolated crossings of x about its mean, between
+    crossings of the same type (whole periods: the mean's offset from the cycle's
+    centre, which shifts up- and down-crossings opposite ways, cancels)."""
     x = x - x.mean()
     i = np.where(x[:-1] * x[1:] < 0)[0]
     t = i + x[i] / (x[i] - x[i + 1])
-    return 2 * (t[-1] - t[0]) / (len(t) - 1) * h
+    k = len(t) - 1 - (len(t) - 1) % 2
+    return 2 * (t[k] - t[0]) / k * h
 
 
 def _below_onset(kw, frac=0.6):
@@ -152,8 +155,8 @@ def test_coexisting_waves_of_both_senses_each_attract(waves, settled):
     kick = 0.002 * np.stack([np.cos(om * xi), np.sin(om * xi)], 1) * (xi < 15.0)[:, None]
     tr = bpm.simulate(p, jnp.asarray(kick), 160.0, spu)
     sim = _measured(p, spu, float(ws.pitch[other]), tr)
-    # the rotation rate of ψ (the crossing-based pitch of this short window is biased
-    # by 7e-5 here; the rate converges at third order: 6.6e-5 at 25 steps, 8.0e-6 at 50)
+    # the pitch, and the rotation rate of ψ (third order: 6.6e-5 at 25 steps, 8.0e-6 at 50)
+    np.testing.assert_allclose(sim["pitch"], float(ws.pitch[other]), rtol=2e-5)
     np.testing.assert_allclose(sim["omega"], om, rtol=2e-5)
     np.testing.assert_allclose(sim["gauge"].mean(), float(ws.gauge_force[other]), rtol=1e-3)
     rate, freq = _decay(tr.gauge_force, spu, after=15.0)
@@ -241,20 +244,25 @@ def test_refuses_what_it_does_not_model():
         bpm.spiral_limit_cycle(bpm.Params(eta_pi=0.1, tilt_limit=TILT, **kw), steps=0)
 
 
-def test_limit_cycle_command_writes_the_branch(tmp_path, capsys, waves):
+def test_limit_cycle_command_writes_the_diagram(tmp_path, capsys, waves):
     import csv
     from pathlib import Path
 
     from bpm_jax.__main__ import main
 
     scenario = Path(bpm.__file__).parent / "scenarios" / "spiraling.toml"
-    assert main(["limit-cycle", str(scenario), "--out", str(tmp_path)]) == 0
+    assert main(["limit-cycle", str(scenario), "--out", str(tmp_path), "--simulations", "2"]) == 0
     out = capsys.readouterr().out
     assert "no RSS force" in out  # the scenario's small RSS step is not used, and it says so
     assert (tmp_path / "limit_cycle.png").stat().st_size > 1000
-    with open(tmp_path / "limit_cycle.csv") as fh:
-        assert "onset" in next(fh)
-        rows = list(csv.DictReader(fh))
+
+    def read(name):
+        with open(tmp_path / name) as fh:
+            head = next(fh)
+            return head, list(csv.DictReader(fh))
+
+    head, rows = read("limit_cycle.csv")
+    assert "onset" in head
     assert len(rows) == 24 and {r["status"] for r in rows} == {"spiral"}
     # the same branch from Python (the scenario is the benchmark BHA, walk 0.2, ψ* = 0.002)
     p = bpm.Params(segments=(1.0, 1.0), rss_position=1 / 6, eta_pi=0.12, epsilon=0.1, walk=0.2, clearance=0.0,
@@ -263,3 +271,17 @@ def test_limit_cycle_command_writes_the_branch(tmp_path, capsys, waves):
     np.testing.assert_allclose([float(r["pitch"]) for r in rows], np.asarray(br.pitch), rtol=1e-9)
     np.testing.assert_allclose([float(r["curvature_amplitude"]) for r in rows], np.asarray(br.curvature_amplitude),
                                rtol=1e-9)
+    assert [r["stable"] == "True" for r in rows] == list(np.asarray(br.stable))
+    # every wave at 8 of those ηΠ: the branch's own wave is among them at each
+    _, wrows = read("limit_cycle_waves.csv")
+    etas = sorted({float(r["eta_pi"]) for r in wrows})
+    assert len(etas) == 8
+    for e in etas:
+        k = int(np.argmin(np.abs(np.asarray(br.eta_pi) - e)))
+        assert min(abs(float(r["pitch"]) - float(br.pitch[k])) for r in wrows if float(r["eta_pi"]) == e) < 1e-9
+    # the simulated dots sit on the stable branch (25 steps per ℓ1: the grid's 3e-5)
+    _, srows = read("limit_cycle_sim.csv")
+    assert len(srows) == 2
+    se = np.asarray([float(r["eta_pi"]) for r in srows])
+    sim_pitch = np.asarray([float(r["pitch"]) for r in srows])
+    np.testing.assert_allclose(sim_pitch, np.interp(se, np.asarray(br.eta_pi), np.asarray(br.pitch)), rtol=2e-4)
