@@ -277,46 +277,31 @@ def _simulate(params, rss, start, grid, N, dtype, chunk=None, smoothing=None, pr
     forces = per_step_forces(rss, N, grid.h, dtype)
     ctx = Context(grid, N, dtype, kin, start)
     model = _model(params, grid, dtype, smoothing, profile)
-    if controller is not None:
-        return _closed_loop(params, rss, start, grid, N, dtype, chunk, kin, observer, controller, forces, ctx, model)
-    carry = _depend_on((kin.init(params, grid, start, dtype), observer.init(ctx)), (params, rss, start))
+    closed = controller is not None
+    # the loop's carry (`bpm_jax._control`): empty in open loop, so that program is unchanged
+    loop = loop_init(controller, grid, dtype, _as_direction(start[0], dtype)) if closed else ()
+    deps = (params, rss, start, _floating_leaves(controller)) if closed else (params, rss, start)
+    carry = _depend_on((kin.init(params, grid, start, dtype), observer.init(ctx), loop), deps)
 
-    def body(c, f):
-        st, acc = c
+    def force(lp, f_ff, index):
+        return loop_force(controller, grid, lp, f_ff, index, dtype) if closed else (f_ff, lp)
+
+    def body(c, f_ff):
+        st, acc, lp = c
+        f, lp = force(lp, f_ff, st.index)
         st2, out = kin.step(params, model, st, f, remat)
+        if closed:
+            lp = loop_record(lp, st.index, kin.directions(out, start)[0])
         acc, saved = observer.update(acc, out, st.index, ctx)
-        return (st2, acc), saved
+        return (st2, acc, lp), (saved, f if closed else None)
 
-    (final, acc), saved = _scan_steps(body, carry, forces, chunk)
-    last = kin.step(params, model, final, forces[-1], False)[1]
-    f_all = jnp.concatenate([forces, forces[-1:]], axis=0)
+    (final, acc, lp), (saved, applied) = _scan_steps(body, carry, forces, chunk)
+    f_last, _ = force(lp, forces[-1], final.index)
+    last = kin.step(params, model, final, f_last, False)[1]
+    f_all = jnp.concatenate([applied if closed else forces, f_last[None]], axis=0)
     return observer.finalize(acc, saved, last, f_all, ctx)
 
 
 def _floating_leaves(tree):
     return [x for x in jax.tree_util.tree_leaves(tree)
             if hasattr(x, "dtype") and jnp.issubdtype(x.dtype, jnp.floating)]
-
-
-def _closed_loop(params, rss, start, grid, N, dtype, chunk, kin, observer, controller, forces, ctx, model):
-    """The rollout's body with the loop of `bpm_jax._control` around each step: the
-    scan runs over the feed-forward forces and also stores the applied ones."""
-    remat = chunk is not None
-    initial = _as_direction(start[0], dtype)  # the straight hole before ξ = 0, in the angle view
-    loop = loop_init(controller, grid, dtype, initial)
-    carry = _depend_on((kin.init(params, grid, start, dtype), observer.init(ctx), loop),
-                       (params, rss, start, _floating_leaves(controller)))
-
-    def body(c, f_ff):
-        st, acc, lp = c
-        f, lp = loop_force(controller, grid, lp, f_ff, st.index, dtype)
-        st2, out = kin.step(params, model, st, f, remat)
-        lp = loop_record(lp, st.index, kin.directions(out, start)[0])
-        acc, saved = observer.update(acc, out, st.index, ctx)
-        return (st2, acc, lp), (saved, f)
-
-    (final, acc, lp), (saved, applied) = _scan_steps(body, carry, forces, chunk)
-    f_last, _ = loop_force(controller, grid, lp, forces[-1], final.index, dtype)
-    last = kin.step(params, model, final, f_last, False)[1]
-    f_all = jnp.concatenate([applied, f_last[None]], axis=0)
-    return observer.finalize(acc, saved, last, f_all, ctx)
