@@ -103,7 +103,6 @@ from ._step import StepOutput as StepOutput
 from ._step import init_state as init_state
 from ._step import observe as observe
 from ._step import step as step
-from ._store import load_sweep as load_sweep
 from ._survey import MinimumCurvature as MinimumCurvature
 from ._survey import Survey as Survey
 from ._survey import WellPath as WellPath
@@ -120,6 +119,7 @@ from ._survey import well_path as well_path
 from ._survey import write_survey_csv as write_survey_csv
 from ._sweep import STATUS as STATUS
 from ._sweep import SweepResult as SweepResult
+from ._sweep import load_sweep as load_sweep
 from ._sweep import sweep as sweep
 from ._tendency import plot_tendency as plot_tendency
 from ._tendency import tendency as tendency

@@ -35,18 +35,20 @@ def _distributed():
     return distributed
 
 
-def _task(spec, path: str, manifest: dict, c: int, a: int, leaves: dict) -> int:
-    """On a worker: evaluate chunk `c` (first case `a`) and write it to the store."""
+def _task(spec, path: str, manifest: dict, c: int, a: int, leaves: dict, runner, columns) -> int:
+    """On a worker: evaluate chunk `c` (first case `a`) with the sweep's `runner(spec)`
+    and write its `columns` to the store (both passed in by `bpm_jax._sweep`, which
+    this module does not import)."""
     from ._store import Store
-    from ._sweep import _chunk_columns, _worker_runner
 
     with jax.enable_x64(spec.x64):  # the client's setting, whatever the worker's default
-        metrics = _worker_runner(spec)(leaves)
-    Store(path, manifest).write(c, _chunk_columns(a, leaves, metrics))
+        metrics = runner(spec)(leaves)
+    Store(path, manifest).write(c, columns(a, leaves, metrics))
     return c
 
 
-def run_chunks(cluster: Any, spec, store, todo, cases, bounds, report, *, retries: int = 2, rounds: int = 3) -> None:
+def run_chunks(cluster: Any, spec, store, todo, cases, bounds, report, *, runner, columns, retries: int = 2,
+               rounds: int = 3) -> None:
     """Run the chunks `todo` of a sweep on `cluster` (a ``distributed.Client``, a
     ``LocalCluster`` or a scheduler address) into `store`; `report(done)` after each."""
     distributed = _distributed()
@@ -64,8 +66,8 @@ def run_chunks(cluster: Any, spec, store, todo, cases, bounds, report, *, retrie
 
             def submit(c):
                 a, b = bounds(c)
-                ac.add(client.submit(_task, spec, str(store.path), store.manifest, c, a, cases.block(a, b),
-                                     key=f"bpm-sweep-{spec.token[:12]}-{c}-{r}", pure=False, retries=retries))
+                ac.add(client.submit(_task, spec, str(store.path), store.manifest, c, a, cases.block(a, b), runner,
+                                     columns, key=f"bpm-sweep-{spec.token[:12]}-{c}-{r}", pure=False, retries=retries))
 
             for c in islice(queue, window):
                 submit(c)

@@ -27,6 +27,8 @@ from typing import Any
 
 import numpy as np
 
+from ._metrics import METRICS, STATUS, _columns
+
 __all__ = ["Uniform", "Normal", "LogNormal", "Truncated", "Samples", "SweepSummary", "sweep_summary"]
 
 _METHODS = ("random", "lhs", "sobol")
@@ -296,8 +298,8 @@ def _quantile_interval(x_sorted: np.ndarray, q: float, confidence: float):
     return float(lo), float(hi)
 
 
-def sweep_summary(result, quantiles=(0.05, 0.5, 0.95), confidence: float = 0.95,
-                  metrics=None) -> SweepSummary:
+def sweep_summary(result: Any, quantiles: Any = (0.05, 0.5, 0.95), confidence: float = 0.95,
+                  metrics: Any = None) -> SweepSummary:
     """The probability of each status and the quantiles of each metric of a sweep, each
     with a confidence interval (`SweepSummary`).
 
@@ -308,8 +310,6 @@ def sweep_summary(result, quantiles=(0.05, 0.5, 0.95), confidence: float = 0.95,
     - `confidence`: level of the intervals, in (0, 1).
     - `metrics`: metric names to summarise (default: every per-case metric).
     """
-    from ._sweep import METRICS, STATUS, _columns
-
     qs = tuple(float(q) for q in np.atleast_1d(quantiles))
     if not qs or not all(0 < q < 1 for q in qs):
         raise ValueError(f"quantiles must lie in (0, 1), got {quantiles!r}")

@@ -27,11 +27,10 @@ import re
 import tempfile
 import warnings
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
-__all__ = ["load_sweep"]
+__all__ = ["Store", "fingerprint"]
 
 FORMAT = "bpm_jax.sweep/1"
 MANIFEST = "_manifest.json"
@@ -228,15 +227,3 @@ class Store:
                              f"{'...' if len(missing) > 10 else ''} of {n_chunks} missing (resume the sweep)")
         parts = [self.read_chunk(c) for c in range(n_chunks)]
         return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-
-
-def load_sweep(path) -> Any:
-    """Read a complete sweep store (`sweep(..., store=PATH)`, ``bpm-jax sweep --out``)
-    back into a `SweepResult`, equal to what the sweep returned; the plot functions,
-    `SweepResult.to_dataframe`, `SweepResult.to_xarray` and `sweep_summary` read it.
-    Raises a ValueError naming the missing chunks if the store is incomplete.
-    """
-    from ._sweep import _result_from_columns
-
-    st = Store.read(path)
-    return _result_from_columns(st.manifest, st.columns())

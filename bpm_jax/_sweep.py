@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._actuation import per_step_forces
+from ._metrics import _PER_STAB_METRICS, _PLANES, METRICS, STATUS, _columns
 from ._observers import StabilityMetrics
 from ._options import _check_walls, _chunk_size, _n_steps
 from ._params import LEAF_NAMES, PER_STABILIZER, Params
@@ -45,33 +46,13 @@ if TYPE_CHECKING:  # annotations only (`bpm_jax._typing`)
     from ._typing import ArrayLike, KinematicsLike, RssFrame, RssLike
 
 
-__all__ = ["sweep", "SweepResult", "STATUS", "METRICS"]
-
-#: Status codes of `SweepResult.status`, by index.
-STATUS = ("settled", "decaying", "bounded", "growing", "blew_up")
-
-#: The per-case metrics of a `SweepResult`, in the order of its fields.
-METRICS = ("curvature", "final_direction", "final_tilt", "growth_rate", "amplitude", "status", "contact_fraction",
-           "max_contact_force", "ncp_residual_max", "blew_up", "blowup_at", "pitch", "curvature_amplitude",
-           "spiral_radius", "circularity", "saturated_fraction", "max_gauge_force")
-_PLANES = ("curvature", "final_direction", "final_tilt")  # (…, 2): planes 2 and 3
-_PER_STAB_METRICS = ("contact_fraction", "max_contact_force")  # (…, n - 1)
+__all__ = ["sweep", "SweepResult", "STATUS", "METRICS", "load_sweep"]
 
 _LEAVES = LEAF_NAMES
 _PER_STAB = PER_STABILIZER
 #: A factor on the whole RSS force schedule, per case (gridded or sampled like a leaf).
 RSS_SCALE = "rss_scale"
 _SWEEPABLE = _LEAVES + (RSS_SCALE,)
-
-
-def _columns(name: str, tail: tuple) -> list[str]:
-    """Flat column names of a per-case value with trailing shape `tail`."""
-    if tail == ():
-        return [name]
-    (k,) = tail
-    if name in _PLANES:
-        return [f"{name}_2", f"{name}_3"]
-    return [f"{name}_{i + 1}" for i in range(k)]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -831,7 +812,19 @@ def sweep(
     else:
         from ._cluster import run_chunks
 
-        run_chunks(cluster, spec, st, todo, cases, bounds, report)
+        run_chunks(cluster, spec, st, todo, cases, bounds, report, runner=_worker_runner, columns=_chunk_columns)
     if not collect:
         return Path(store)
+    return _result_from_columns(st.manifest, st.columns())
+
+
+def load_sweep(path: str | os.PathLike) -> SweepResult:
+    """Read a complete sweep store (`sweep(..., store=PATH)`, ``bpm-jax sweep --out``)
+    back into a `SweepResult`, equal to what the sweep returned; the plot functions,
+    `SweepResult.to_dataframe`, `SweepResult.to_xarray` and `sweep_summary` read it.
+    Raises a ValueError naming the missing chunks if the store is incomplete.
+    """
+    from ._store import Store
+
+    st = Store.read(path)
     return _result_from_columns(st.manifest, st.columns())
