@@ -76,6 +76,7 @@ A bad deck raises `DeckError` naming the component (its index and name) or the k
 from __future__ import annotations
 
 import math
+import os
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -270,7 +271,7 @@ def _table(doc, name, allowed, where):
     return t
 
 
-def load_deck(path) -> BhaDeck:
+def load_deck(path: str | os.PathLike) -> BhaDeck:
     """Read and check a BHA deck TOML file (format: the module docstring of `bpm_jax._deck`)."""
     path = Path(path)
     try:
@@ -500,7 +501,7 @@ def reduce_deck(deck: BhaDeck, *, ei_tolerance: float = 0.25, gauge: float | Non
     return ReducedBha(pos, names, pad, ei, v, w, clearance, hole, glen, gcl, L, tuple(notes))
 
 
-def deck_setup(deck: BhaDeck, reduced: ReducedBha | None = None, **changes) -> ScaledSetup:
+def deck_setup(deck: BhaDeck, reduced: ReducedBha | None = None, **changes: Any) -> ScaledSetup:
     """`from_physical` of a deck: its `ReducedBha` with the `[drilling]` table's bit law
     and weight on bit; `changes` (keywords of `from_physical`, SI or `Quantity`)
     override them. Raises `DeckError` when the bit law or WOB is missing."""

@@ -92,7 +92,7 @@ class SurveyReference(NamedTuple):
 
 
 def convert_azimuth(azimuth_deg: ArrayLike, source: str, target: str, *, declination_deg: float = 0.0,
-                    grid_convergence_deg: float = 0.0):
+                    grid_convergence_deg: float = 0.0) -> np.ndarray:
     """Azimuths [°] referenced to `source` north re-referenced to `target` north, in [0, 360).
 
     true = magnetic + declination = grid + convergence (both angles east positive).

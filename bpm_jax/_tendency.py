@@ -36,7 +36,7 @@ def _slug(unit: str) -> str:
         "²", "2").replace("³", "3"))
 
 
-def tendency_columns(deck: BhaDeck | str, *, weight_on_bit=None, rss_force=None, gauge=None,
+def tendency_columns(deck: BhaDeck | str, *, weight_on_bit: Any = None, rss_force: Any = None, gauge: Any = None,
                      inclination_deg: float | None = None,
                      units: str | UnitSystem | None = "us") -> dict[str, np.ndarray]:
     """The tendency report as a dict of NumPy columns (what `tendency` puts in a DataFrame).
@@ -132,7 +132,7 @@ def tendency_columns(deck: BhaDeck | str, *, weight_on_bit=None, rss_force=None,
     return {c: np.asarray([r[c] for r in rows]) for c in cols}
 
 
-def tendency(deck: BhaDeck | str, **kwargs):
+def tendency(deck: BhaDeck | str, **kwargs: Any) -> Any:
     """The tendency report of a deck as a `pandas.DataFrame` (one row per case).
 
     The keywords and columns are those of `tendency_columns`; the frame's
@@ -154,7 +154,7 @@ def tendency(deck: BhaDeck | str, **kwargs):
     return df
 
 
-def plot_tendency(columns, *, title: str | None = None):
+def plot_tendency(columns: Any, *, title: str | None = None) -> Any:
     """Figure of a tendency report (`tendency_columns` or `tendency`'s DataFrame):
     one column of panels per sweep, build and walk (°/100 ft, °/30 m on the right
     axis) above and the side forces below. Returns the `Figure`."""
