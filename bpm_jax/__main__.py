@@ -2,9 +2,10 @@
 
 - ``bpm-jax demo [--out DIR] [--quick]``: the README's main job (seed step responses
   and a small stability map, PNG + CSV).
-- ``bpm-jax run scenario.toml [--out DIR]``: simulate one scenario file; writes the
-  trajectory CSV, step-response and well-path figures (and a survey for physical
-  scenarios).
+- ``bpm-jax run scenario.toml [--out DIR] [--units si|us]``: simulate one scenario file;
+  writes the trajectory CSV, step-response and well-path figures (and a survey for
+  physical scenarios, always in SI as `read_survey_csv` reads it); ``--units`` (or the
+  scenario's ``[output] units``) names the physical columns' and the well path's units.
 - ``bpm-jax sweep scenario.toml [--out DIR] [--resume] [--cluster ADDRESS]``: the
   scenario's ``[sweep]`` grid with a progress bar; writes the metrics chunk by chunk
   to the Parquet store ``sweep_store/`` (``--resume`` continues it), the per-case
@@ -53,6 +54,10 @@ def _parser():
         r.add_argument("scenario", help="scenario TOML file")
         r.add_argument("--out", default=None, help="output folder (default: the scenario's [output] dir)")
         r.add_argument("--quiet", action="store_true", help="no progress bar")
+        if name == "run":
+            r.add_argument("--units", choices=("si", "us"), default=None,
+                           help="units of the physical columns and figures: si (m, kN, °/30 m) or us (ft, klbf, "
+                                "°/100 ft) (default: the scenario's [output] units, else si)")
         if name == "limit-cycle":
             r.add_argument("--simulations", type=int, default=5, metavar="N",
                            help="long simulations to overlay as dots, at N values of ηΠ below the onset "
@@ -128,7 +133,7 @@ def _tendency(args) -> list[Path]:
     return written
 
 
-def _run(sc, out: Path) -> list[Path]:
+def _run(sc, out: Path, units: str | None = None) -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -138,8 +143,13 @@ def _run(sc, out: Path) -> list[Path]:
     from . import plot
     from ._rollout import simulate
     from ._survey import survey, well_path, write_survey_csv
-    from ._units import to_field
+    from ._tendency import _slug
+    from ._units import UnitSystem, convert, to_field
 
+    units = units or sc.output_units
+    if units is not None and sc.scales is None:
+        raise SystemExit("bpm-jax run: --units needs a [physical] scenario (a scaled one has no physical outputs)")
+    u = UnitSystem.of(units or "si")
     tr = simulate(sc.params, sc.rss, sc.length, sc.steps_per_unit, initial_inclination=sc.initial_inclination,
                   **sc.options)
     written = []
@@ -156,12 +166,13 @@ def _run(sc, out: Path) -> list[Path]:
         cols[f"contact_force_{i + 1}_2"] = tr.contact_force[:, i, 0]
         cols[f"contact_force_{i + 1}_3"] = tr.contact_force[:, i, 1]
     if sc.scales is not None:
-        f = to_field(tr, sc.scales, azimuth0_deg=sc.path_azimuth_deg)
-        cols.update(md_m=f.md, tvd_m=f.tvd, north_m=f.north, east_m=f.east, inclination_deg=f.inclination,
-                    azimuth_deg=f.azimuth, dls_deg_per_30m=f.dls, rss_force_2_kn=f.rss_force[:, 0],
-                    rss_force_3_kn=f.rss_force[:, 1])
+        f = to_field(tr, sc.scales, azimuth0_deg=sc.path_azimuth_deg, units=u)  # SI: m, °/30 m, kN
+        L, F = u.length, _slug(u.force).lower()
+        cols.update({f"md_{L}": f.md, f"tvd_{L}": f.tvd, f"north_{L}": f.north, f"east_{L}": f.east,
+                     "inclination_deg": f.inclination, "azimuth_deg": f.azimuth, f"dls_{_slug(u.dls)}": f.dls,
+                     f"rss_force_2_{F}": f.rss_force[:, 0], f"rss_force_3_{F}": f.rss_force[:, 1]})
         for i in range(sc.params.n_nonideal):
-            cols[f"contact_force_{i + 1}_kn"] = np.linalg.norm(np.asarray(f.contact_force)[:, i], axis=-1)
+            cols[f"contact_force_{i + 1}_{F}"] = np.linalg.norm(np.asarray(f.contact_force)[:, i], axis=-1)
     cols = {k: np.asarray(v) for k, v in cols.items()}
     rows = [{k: f"{v[j]:.10e}" for k, v in cols.items()} for j in range(len(cols["xi"]))]
     written.append(_write_csv(out / "trajectory.csv", rows, f"bpm_jax run: {sc.title}; scaled units unless named"))
@@ -171,7 +182,10 @@ def _run(sc, out: Path) -> list[Path]:
     fig.savefig(out / "step_response.png", dpi=110)
     written.append(out / "step_response.png")
     path = well_path(tr, sc.scales, azimuth0_deg=sc.path_azimuth_deg)
-    fig = plot.well_path(path, units="m" if sc.scales is not None else "ℓ1")
+    if sc.scales is not None:  # metres → the run's length unit
+        path = path._replace(**{k: convert(np.asarray(getattr(path, k)), "m", u.length)
+                                for k in ("md", "north", "east", "tvd")})
+    fig = plot.well_path(path, units=u.length if sc.scales is not None else "ℓ1")
     fig.tight_layout()
     fig.savefig(out / "well_path.png", dpi=110)
     written.append(out / "well_path.png")
@@ -451,7 +465,7 @@ def main(argv=None) -> int:
         out = Path(args.out or sc.out_dir)
         out.mkdir(parents=True, exist_ok=True)
         if args.command == "run":
-            paths = _run(sc, out)
+            paths = _run(sc, out, args.units)
         elif args.command == "sweep":
             paths = _sweep(sc, out, args.quiet, resume=args.resume, no_store=args.no_store, cluster=args.cluster)
         elif args.command == "limit-cycle":

@@ -47,6 +47,8 @@ grid (``[sweep]``)::
     [output]
     dir = "bpm_run"
     survey_interval_m = 30.0      # physical scenarios write a survey
+    units = "us"                  # physical scenarios: run's columns and figures in
+                                  # si (m, kN, °/30 m; default) or us (ft, klbf, °/100 ft)
     [sweep]                       # bpm-jax sweep: one entry per grid axis
     eta_pi = {start = 0.1, stop = 0.3, num = 16}
     clearance = [0.0, 0.01, 0.02]
@@ -60,8 +62,21 @@ grid (``[sweep]``)::
     eta_pi_range = [0.02, 2.0]    # the ηΠ scan of each onset, and its size n
     n = 40
 
+**Units.** Plain numbers of physical keys are in the unit the key names (``_m``: m,
+``_kn``: kN, ``_deg``: degrees; ``[physical]``: `from_physical`'s SI units). Any of them
+may instead be a string ``"VALUE UNIT"`` in any unit of the same dimension that
+`convert` knows (``weight_on_bit = "25 klbf"``, ``length_m = "1000 ft"``, a list of such
+strings for a list: ``stabilizer_positions = ["12 ft", "24 ft"]``).
+
+**BHA decks.** ``[physical] deck = "bha.toml"`` (relative to the scenario file) takes
+the geometry, EI, weight, clearances and gauge from a BHA deck (`bpm_jax._deck`;
+none of those keys may then be given), and the bit law, WOB and RSS limit from its
+``[drilling]`` table unless ``[physical]`` gives them; ``hole_diameter`` (with a deck
+only) replaces the deck's hole.
+
 Every key is checked: a misspelt or misplaced key, a wrong type or a bad value
-raises `ScenarioError` naming it.
+(an unknown unit, a unit of the wrong dimension, a missing deck file) raises
+`ScenarioError` naming it.
 """
 
 from __future__ import annotations
@@ -85,7 +100,7 @@ __all__ = ["Scenario", "ScenarioError", "load_scenario"]
 _PARAMS = ("segments",) + LEAF_NAMES
 _PHYSICAL = ("segment_lengths", "stabilizer_positions", "rss_pad_distance", "flexural_stiffness", "weight_on_bit",
              "distributed_weight", "clearance", "eta", "chi", "epsilon", "interface", "walk_deg", "flip_deg",
-             "rss_limit_kn", "tilt_limit_deg", "gauge_length", "gauge_clearance")
+             "rss_limit_kn", "tilt_limit_deg", "gauge_length", "gauge_clearance", "deck", "hole_diameter")
 _RSS = ("force", "step_at", "breaks", "forces", "force_kn", "forces_kn", "breaks_m", "step_at_m")
 _RUN = ("length", "length_m", "steps_per_unit", "initial_inclination", "initial_inclination_deg", "azimuth_deg",
         "snap", "float32", "kinematics", "rss_frame", "contact_smoothing", "contact_smoothing_kn", "ncp_sweeps",
@@ -93,7 +108,7 @@ _RUN = ("length", "length_m", "steps_per_unit", "initial_inclination", "initial_
 _PROFILE = ("kind", "start", "start_m", "end", "end_m", "enlargement", "enlargement_m", "minor_enlargement",
             "minor_enlargement_m", "spacing", "spacing_m", "length", "length_m", "angle_deg", "depths", "depths_m",
             "major", "major_m", "minor", "minor_m", "interpolation")
-_OUTPUT = ("dir", "survey_interval_m")
+_OUTPUT = ("dir", "survey_interval_m", "units")
 _SWEEP_OPTS = ("window", "chunk_size", "length")
 _STABILITY_CURVES = ("walk_deg", "flip_deg", "walk", "flip", "epsilon", "rss_position", "weight", "clearance",
                      "tilt_limit")
@@ -129,6 +144,9 @@ class Scenario:
     #: ``sweep`` (kinematics, rss_frame, contact_smoothing, clearance_profile,
     #: ncp_sweeps, ncp_polish, initial_bit_inclination, initial_azimuth).
     options: dict = field(default_factory=dict)
+    #: ``[output] units``: ``"si"`` or ``"us"`` for ``run``'s physical columns and figures
+    #: (``None``: SI, the default names).
+    output_units: str | None = None
 
     @property
     def exact(self) -> bool:
@@ -217,6 +235,7 @@ def load_scenario(path) -> Scenario:
         if k not in _TOP:
             raise ScenarioError(f"{k}: unknown top-level key or table; allowed: {', '.join(_TOP)}")
     title = str(doc.get("title", path.stem))
+    _with_units(doc)
     scaled = _table(doc, "params", _PARAMS)
     phys = _table(doc, "physical", _PHYSICAL)
     if bool(scaled) == bool(phys):
@@ -259,13 +278,17 @@ def load_scenario(path) -> Scenario:
     else:
         kw = {}
         for k, v in phys.items():
+            if k in ("deck", "hole_diameter"):
+                continue
             if k in ("segment_lengths", "stabilizer_positions", "interface", "clearance"):
                 kw[k] = tuple(_numbers(v, f"[physical] {k}").ravel()) if k != "clearance" else _numbers(
                     v, f"[physical] {k}")
             else:
                 kw[k] = _number(v, f"[physical] {k}")
         try:
-            setup = from_physical(**kw)
+            setup = _deck_setup(phys, kw, path) if "deck" in phys or "hole_diameter" in phys else from_physical(**kw)
+        except ScenarioError:
+            raise
         except TypeError as e:
             raise ScenarioError(f"[physical]: {e}") from None
         except ValueError as e:
@@ -353,6 +376,11 @@ def load_scenario(path) -> Scenario:
     if not isinstance(out_dir, str) or not out_dir:
         raise ScenarioError(f"[output] dir: expected a folder name, got {out_dir!r}")
     interval = _number(out.get("survey_interval_m", 30.0), "[output] survey_interval_m", positive=True)
+    out_units = None
+    if "units" in out:
+        out_units = _choice(out["units"], "[output] units", ("si", "us"))
+        if scales is None:
+            raise ScenarioError("[output] units: output units need a [physical] scenario (scaled runs have none)")
 
     grid, opts = {}, {}
     for k, v in sw.items():
@@ -381,7 +409,108 @@ def load_scenario(path) -> Scenario:
     options = _run_options(run, params, scales, ell, azi, max(length, opts.get("length", length)),
                            _table(doc, "profile", _PROFILE))
     return Scenario(title, params, rss, float(length), int(spu), float(inc), azi, scales, rss_limit, out_dir,
-                    interval, grid, opts, stab, f32, notes, options)
+                    interval, grid, opts, stab, f32, notes, options, out_units)
+
+
+# -- physical values with units ("25 klbf") and BHA decks --------------------------------
+#: The tables whose physical keys may carry units: plain numbers are in the unit the key
+#: names (``_m``: m, ``_kn``: kN, ``_deg``: °; ``[physical]``: `from_physical`'s units).
+_UNIT_TABLES = ("physical", "rss", "run", "profile", "output", "stability")
+_DECK_GIVES = ("segment_lengths", "stabilizer_positions", "rss_pad_distance", "flexural_stiffness",
+               "distributed_weight", "clearance", "gauge_length", "gauge_clearance")
+
+
+def _key_unit(table, key):
+    """The unit of a key's plain numbers, or ``None`` for a scaled or unitless key."""
+    from ._units import _PHYSICAL_UNITS
+
+    if table == "physical":
+        return "m" if key == "hole_diameter" else _PHYSICAL_UNITS.get(key)
+    for suffix, unit in (("_m", "m"), ("_kn", "kN"), ("_deg", "°")):
+        if key.endswith(suffix):
+            return unit
+    return None
+
+
+def _with_units(doc):
+    """Replace every ``"VALUE UNIT"`` string (or list of them) of a physical key by its
+    number in the key's unit, in place; the errors name the key and the problem."""
+    from ._units import parse_quantity, unit_dimension
+
+    def one(v, where, unit):
+        if not isinstance(v, str):
+            return v
+        try:
+            q = parse_quantity(v)
+            dim = unit_dimension(q.unit)
+        except ValueError as e:
+            raise ScenarioError(f"{where}: {e}") from None
+        want = unit_dimension(unit)
+        if dim != want:
+            raise ScenarioError(f"{where}: {v!r} is a {dim}, expected a {want} (plain numbers are in {unit})")
+        return float(q.to(unit))
+
+    def walk(v, where, unit):
+        return [walk(x, where, unit) for x in v] if isinstance(v, list) else one(v, where, unit)
+
+    for tname in _UNIT_TABLES:
+        t = doc.get(tname)
+        if not isinstance(t, dict):
+            continue
+        for k, v in t.items():
+            where = f"[{tname}] {k}"
+            if not (isinstance(v, str) or isinstance(v, list) and any(isinstance(x, (str, list)) for x in v)):
+                continue
+            unit = _key_unit(tname, k)
+            if unit is None:
+                if k == "deck" and tname == "physical":
+                    continue
+                if isinstance(v, str) and any(c.isdigit() for c in v) and not v.strip().isalpha():
+                    hint = next((f"{k}{s}" for s in ("_m", "_kn") if f"{k}{s}" in _ALLOWED.get(tname, ())), None)
+                    if hint is not None:
+                        raise ScenarioError(f"{where}: {v!r} has a unit, but {k} is scaled; give {hint} "
+                                            "(a [physical] scenario)")
+                continue
+            t[k] = walk(v, where, unit)
+
+
+def _deck_setup(phys, kw, path):
+    """`from_physical` of a scenario's ``deck`` (a BHA deck file, relative to the scenario)
+    with the ``[physical]`` keys (bit law, WOB, limits) overriding its ``[drilling]``."""
+    import dataclasses
+
+    from ._deck import DeckError, deck_setup, load_deck, reduce_deck
+
+    if "deck" not in phys:
+        raise ScenarioError("[physical] hole_diameter: applies to a deck only (give clearance otherwise)")
+    ref = phys["deck"]
+    if not isinstance(ref, str) or not ref:
+        raise ScenarioError(f"[physical] deck: expected the path of a BHA deck file, got {ref!r}")
+    for k in _DECK_GIVES:
+        if k in phys:
+            raise ScenarioError(f"[physical] {k}: the deck gives the BHA geometry, EI, weight and clearances; "
+                                f"remove {k} or the deck")
+    file = Path(ref) if Path(ref).is_absolute() else path.parent / ref
+    try:
+        deck = load_deck(file)
+        if "hole_diameter" in phys:
+            hole = _number(phys["hole_diameter"], "[physical] hole_diameter", positive=True)
+            bit = deck.components[0]
+            if hole < bit.od * (1 - 1e-12):
+                raise ScenarioError(f"[physical] hole_diameter: {hole:.6g} m is smaller than the bit's od "
+                                    f"({bit.od:.6g} m)")
+            for c in deck.components:
+                if c.type == "stabilizer" and c.extra["blade_od"] > hole * (1 + 1e-12):
+                    raise ScenarioError(f"[physical] hole_diameter: {hole:.6g} m is smaller than the blade od of "
+                                        f"{c.label}")
+            deck = dataclasses.replace(deck, hole_diameter=hole)
+        return deck_setup(deck, reduce_deck(deck), **kw)
+    except DeckError as e:
+        raise ScenarioError(f"[physical] deck: {e}") from None
+
+
+_ALLOWED = {"physical": _PHYSICAL, "rss": _RSS, "run": _RUN, "profile": _PROFILE, "output": _OUTPUT,
+            "stability": _STABILITY}
 
 
 def _choice(v, key, allowed):

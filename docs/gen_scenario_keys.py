@@ -39,6 +39,11 @@ WRITTEN = {
     },
     "physical": {
         "epsilon": "ε = χ/η > 0, given instead of `chi`.",
+        "deck": "a BHA deck file (path relative to the scenario): the geometry, EI, weight, clearances and gauge "
+                "come from it (do not give those keys), the bit law, WOB and RSS limit from its `[drilling]` "
+                "unless given here.",
+        "hole_diameter": "with `deck` only: the hole diameter [m] instead of the deck's `[hole]` (the clearances "
+                         "follow).",
     },
     "rss": {
         "force": "a constant force `[f2, f3]` (scaled by F\\*), or the force after `step_at`.",
@@ -94,6 +99,9 @@ WRITTEN = {
     "output": {
         "dir": "output folder (default `bpm_run`; the command's `--out` overrides it).",
         "survey_interval_m": "station spacing of the survey that physical scenarios write (default 30 m).",
+        "units": "`\"si\"` (default: m, kN, °/30 m) or `\"us\"` (ft, klbf, °/100 ft): the physical columns of "
+                 "`run`'s trajectory and its well-path figure (physical scenarios; `--units` overrides it; the "
+                 "survey CSV stays SI).",
     },
     "sweep": {
         "window": "length of the metric windows (scaled; default: `sweep`'s).",
@@ -173,7 +181,10 @@ def generate() -> str:
         if name == "params":
             lines += ["The scaled model parameters, the fields of `Params` (`segments` is required):", ""]
         elif name == "physical":
-            lines += ["The BHA and bit in SI units, the keyword arguments of `from_physical`:", ""]
+            lines += ["The BHA and bit in SI units, the keyword arguments of `from_physical`, or a BHA `deck`.",
+                      "Any physical value here or in another table may be a string with its unit instead",
+                      "(`weight_on_bit = \"25 klbf\"`, `length_m = \"1000 ft\"`, a list of such strings): plain",
+                      "numbers are in the unit the key names (`_m`, `_kn`, `_deg`) or, here, in SI:", ""]
         elif name == "sweep":
             lines += ["Besides the options below, one entry per swept `Params` leaf (any key of `[params]` but",
                       "`segments`): a list of values or a range `{start, stop, num, log}`; the cases are",

@@ -386,3 +386,143 @@ def test_tendency_command_prints_and_plots(tmp_path, capsys):
     bad.write_text(ONE_STAB.replace('type = "rss"', 'type = "RSS"'))
     assert main(["tendency", str(bad)]) == 2
     assert "component 2" in capsys.readouterr().err
+
+
+# -- scenario files: unit strings, deck references, output units -------------------------
+US_SCENARIO = """
+[physical]
+stabilizer_positions = ["12 ft", "24 ft"]
+rss_pad_distance = "2 ft"
+flexural_stiffness = "2.9e9 lbf·in²"
+distributed_weight = "80 lbf/ft"
+weight_on_bit = "25 klbf"
+clearance = "0.0625 in"
+eta = 30.0
+epsilon = 0.1
+rss_limit_kn = "3.6 klbf"
+[rss]
+force_kn = ["3 klbf", "0 kN"]
+step_at_m = "30 ft"
+[run]
+length_m = "240 ft"
+steps_per_unit = 20
+"""
+SI_SCENARIO = f"""
+[physical]
+stabilizer_positions = [{12 * 0.3048!r}, {24 * 0.3048!r}]
+rss_pad_distance = {2 * 0.3048!r}
+flexural_stiffness = {2.9e9 * LBF * 0.0254**2!r}
+distributed_weight = {80 * LBF / 0.3048!r}
+weight_on_bit = {25e3 * LBF!r}
+clearance = {0.0625 * 0.0254!r}
+eta = 30.0
+epsilon = 0.1
+rss_limit_kn = {3.6 * LBF!r}
+[rss]
+force_kn = [{3 * LBF!r}, 0.0]
+step_at_m = {30 * 0.3048!r}
+[run]
+length_m = {240 * 0.3048!r}
+steps_per_unit = 20
+"""
+
+
+def test_scenario_values_with_units_are_the_si_numbers(tmp_path):
+    from bpm_jax._scenario import load_scenario
+
+    (tmp_path / "us.toml").write_text(US_SCENARIO)
+    (tmp_path / "si.toml").write_text(SI_SCENARIO)
+    us, si = load_scenario(tmp_path / "us.toml"), load_scenario(tmp_path / "si.toml")
+    for name in ("rss_position", "eta_pi", "weight", "clearance"):
+        np.testing.assert_allclose(np.asarray(getattr(us.params, name)), np.asarray(getattr(si.params, name)),
+                                   rtol=1e-14)
+    assert us.params.segments == si.params.segments and us.length == pytest.approx(si.length, rel=1e-14)
+    assert us.length == pytest.approx(20.0, rel=1e-14)  # 240 ft / 12 ft
+    np.testing.assert_allclose(np.asarray(us.rss.forces), np.asarray(si.rss.forces), rtol=1e-14)
+    assert float(us.rss_limit) == pytest.approx(float(si.rss_limit), rel=1e-14)
+    assert float(us.scales.length) == pytest.approx(12 * 0.3048, rel=1e-15)
+
+
+def test_scenario_references_a_deck_relative_to_itself(tmp_path):
+    from bpm_jax._scenario import ScenarioError, load_scenario
+
+    (tmp_path / "decks").mkdir()
+    (tmp_path / "decks" / "bha.toml").write_text(DECK.read_text())
+    text = """
+[physical]
+deck = "decks/bha.toml"
+hole_diameter = "8.75 in"
+weight_on_bit = "20 klbf"
+[rss]
+force_kn = ["2 klbf", "0 N"]
+[run]
+length_m = 100.0
+steps_per_unit = 20
+snap = true
+[output]
+units = "us"
+"""
+    (tmp_path / "s.toml").write_text(text)
+    sc = load_scenario(tmp_path / "s.toml")
+    inch, ft = 0.0254, 0.3048
+    ell = 16.5 * ft  # bit 1 ft + RSS 13 ft + half the 5-ft near-bit stabilizer
+    assert float(sc.scales.length) == pytest.approx(ell, rel=1e-14)
+    # the scenario's hole: (8.75 − 8.375)/2 in of clearance at the near-bit stabilizer
+    assert float(np.asarray(sc.params.clearance)[0]) == pytest.approx(0.1875 * inch / ell, rel=1e-12)
+    assert float(sc.params.rss_position) == pytest.approx(3.0 / 16.5, rel=1e-12)
+    # η = 30 from the deck's [drilling], the WOB from the scenario: ηΠ = η W ℓ1² / (3 EI)
+    ei = _deck.reduce_deck(_deck.load_deck(DECK)).flexural_stiffness
+    assert float(sc.params.eta_pi) == pytest.approx(30.0 * 20e3 * LBF * ell**2 / (3 * ei), rel=1e-12)
+    assert float(sc.rss_limit) * float(sc.scales.force) == pytest.approx(3.6e3 * LBF, rel=1e-12)  # deck's limit
+    assert sc.output_units == "us"
+    for old, new, match in [
+        ('weight_on_bit = "20 klbf"', 'weight_on_bit = "20 ft"', r"\[physical\] weight_on_bit: '20 ft' is a length, "
+                                                                 "expected a force"),
+        ('weight_on_bit = "20 klbf"', 'weight_on_bit = "20 kilolbf"', r"weight_on_bit: unknown unit 'kilolbf'"),
+        ('deck = "decks/bha.toml"', 'deck = "bha.toml"', r"\[physical\] deck: .*bha.toml: no such deck file"),
+        ('hole_diameter = "8.75 in"', 'clearance = 0.01', r"\[physical\] clearance: the deck gives"),
+        ('hole_diameter = "8.75 in"', 'hole_diameter = "8.3 in"', r"hole_diameter: .* smaller than the bit"),
+        ('length_m = 100.0', 'length = "100 m"', r"\[run\] length: '100 m' has a unit, but length is scaled; "
+                                                 "give length_m"),
+        ('units = "us"', 'units = "imperial"', r"\[output\] units: expected one of si, us"),
+    ]:
+        (tmp_path / "bad.toml").write_text(text.replace(old, new))
+        with pytest.raises(ScenarioError, match=match):
+            load_scenario(tmp_path / "bad.toml")
+
+
+def test_run_in_us_and_si_units_convert_exactly(tmp_path, monkeypatch):
+    from bpm_jax import plot
+    from bpm_jax.__main__ import main
+
+    src = (Path(bpm.__file__).parent / "scenarios" / "table31_physical.toml").read_text()
+    p = tmp_path / "s.toml"
+    p.write_text(src.replace("length_m = 300.0", "length_m = 60.0").replace('dir = "bpm_run_physical"',
+                                                                            'dir = "x"\nunits = "us"'))
+    seen = {}
+    orig = plot.well_path
+
+    def spy(path, **kw):  # the well path figure's data and axis unit
+        seen[kw["units"]] = np.asarray(path.tvd)
+        return orig(path, **kw)
+
+    monkeypatch.setattr(plot, "well_path", spy)
+    assert main(["run", str(p), "--out", str(tmp_path / "us")]) == 0  # [output] units = "us"
+    assert main(["run", str(p), "--out", str(tmp_path / "si"), "--units", "si"]) == 0  # the flag wins
+
+    def table(d):
+        lines = (tmp_path / d / "trajectory.csv").read_text().splitlines()[1:]
+        head = lines[0].split(",")
+        vals = np.array([[float(x) for x in r.split(",")] for r in lines[1:]])
+        return {h: vals[:, j] for j, h in enumerate(head)}
+
+    us, si = table("us"), table("si")
+    assert "md_m" not in us and "md_ft" not in si
+    for a, b, factor in [("md_ft", "md_m", 0.3048), ("tvd_ft", "tvd_m", 0.3048), ("north_ft", "north_m", 0.3048),
+                         ("east_ft", "east_m", 0.3048), ("dls_deg_per_100ft", "dls_deg_per_30m", 30 / 30.48),
+                         ("rss_force_2_klbf", "rss_force_2_kn", LBF), ("contact_force_1_klbf", "contact_force_1_kn", LBF),
+                         ("inclination_deg", "inclination_deg", 1.0), ("xi", "xi", 1.0)]:
+        np.testing.assert_allclose(us[a] * factor, si[b], rtol=1e-10, atol=1e-300, err_msg=a)
+    assert np.max(si["dls_deg_per_30m"]) > 1.0 and np.max(si["contact_force_1_kn"]) > 0.0
+    np.testing.assert_allclose(seen["ft"] * 0.3048, seen["m"], rtol=1e-13)
+    assert (tmp_path / "us" / "survey.csv").read_text() == (tmp_path / "si" / "survey.csv").read_text()  # SI both
