@@ -20,10 +20,11 @@
   long simulations (`bpm_jax.sweep`, default 5) as dots; writes ``limit_cycle.csv``,
   ``limit_cycle_waves.csv``, ``limit_cycle_sim.csv`` and ``limit_cycle.png``.
 
-- ``bpm-jax tendency bha.toml [--out DIR] [--units us|si]``: the steady build and walk
-  tendency of a BHA deck (`bpm_jax._deck`) against WOB, RSS force and near-bit
-  stabilizer gauge, with the side force at the bit and each stabilizer; prints the
-  table and writes ``tendency.csv`` and ``tendency.png``.
+- ``bpm-jax tendency bha.toml [--out DIR] [--units us|si] [--stabilizer N]``: the steady
+  build and walk tendency of a BHA deck (`bpm_jax._deck`) against WOB, RSS force and the
+  gauge of each non-ideal stabilizer (or of those named by ``--stabilizer``), with the
+  side force at the bit and each stabilizer; prints the table and writes
+  ``tendency.csv`` and ``tendency.png``.
 
 The scenario format is documented in `bpm_jax._scenario`.
 """
@@ -81,6 +82,9 @@ def _parser():
     t.add_argument("deck", help="BHA deck TOML file (components from the bit up)")
     t.add_argument("--out", default="bpm_tendency", help="output folder (default: bpm_tendency)")
     t.add_argument("--units", choices=("us", "si"), default="us", help="force and gauge units (default: us)")
+    t.add_argument("--stabilizer", action="append", default=None, metavar="N_OR_NAME",
+                   help="the stabilizer whose gauge the gauge sweep varies: its number from the bit (1: near-bit) "
+                        "or name; repeat for several (default: every non-ideal stabilizer)")
     t.add_argument("--float32", action="store_true", help="compute in float32 instead of float64")
     return parser
 
@@ -106,7 +110,7 @@ def _tendency(args) -> list[Path]:
     for note in red.notes:
         print(f"note: {note}")
     try:
-        cols = tendency_columns(deck, units=args.units)
+        cols = tendency_columns(deck, units=args.units, stabilizer=args.stabilizer)
     except DeckError as e:
         raise SystemExit(f"bpm-jax tendency: {args.deck}: {e}") from None
     out = Path(args.out)

@@ -45,7 +45,8 @@ Any number may instead be a string with its own unit (``od = "171.45 mm"``). Opt
 ``weight_on_bit``, ``rss_force``, ``rss_toolface_deg``, ``rss_limit``,
 ``inclination_deg``, ``eta``, ``chi`` or ``epsilon``, ``walk_deg``, ``flip_deg``)
 and ``[tendency]`` (the ranges of `tendency`: ``weight_on_bit``, ``rss_force`` and
-``gauge``, the near-bit stabilizer's blade OD; each a list or ``{start, stop, num}``).
+``gauge``, a stabilizer's blade OD, swept for each non-ideal stabilizer in turn; each a
+list or ``{start, stop, num}``).
 
 **The reduction** (`reduce_deck`). The model is a uniform beam from the bit to its
 last stabilizer, which is ideal (centred in the hole); the other stabilizers touch
@@ -92,7 +93,7 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as _toml
 
 __all__ = ["BhaDeck", "Component", "ReducedBha", "DeckError", "BhaDeckWarning", "load_deck", "parse_deck", "reduce_deck",
-           "deck_setup"]
+           "deck_setup", "stabilizer_index"]
 
 COMPONENT_TYPES = ("bit", "rss", "stabilizer", "collar", "mwd", "lwd", "flex", "sub")
 _COMMON = ("type", "name", "length", "od", "id", "material", "youngs_modulus", "density")
@@ -431,7 +432,27 @@ def parse_deck(text: str, source: str = "<deck>") -> BhaDeck:
 
 
 # -- the reduction ------------------------------------------------------------------------
-def reduce_deck(deck: BhaDeck, *, ei_tolerance: float = 0.25, gauge: float | None = None) -> ReducedBha:
+def stabilizer_index(deck: BhaDeck, which: int | str) -> int:
+    """The 0-based index among the deck's stabilizers (from the bit) of `which`: its
+    1-based number (1 is the near-bit stabilizer) or its name. Raises `DeckError`
+    listing the stabilizers when there is no such one."""
+    names = [c.name for c in deck.components if c.type == "stabilizer"]
+    listing = ", ".join(f"{k} {n!r}" for k, n in enumerate(names, start=1))
+    if isinstance(which, str):
+        if which in names:
+            return names.index(which)
+        if which.strip().isdigit():
+            which = int(which)
+        else:
+            raise DeckError(f"stabilizer {which!r}: no stabilizer of that name; the deck's stabilizers: {listing}")
+    if isinstance(which, bool) or not isinstance(which, (int, np.integer)) or not 1 <= which <= len(names):
+        raise DeckError(f"stabilizer {which!r}: expected a number from 1 to {len(names)} or a name; the deck's "
+                        f"stabilizers: {listing}")
+    return int(which) - 1
+
+
+def reduce_deck(deck: BhaDeck, *, ei_tolerance: float = 0.25, gauge: float | None = None,
+                stabilizer: int | str = 1) -> ReducedBha:
     """What the model needs from a `BhaDeck` (the rules are in the module docstring).
 
     **Arguments:**
@@ -439,8 +460,11 @@ def reduce_deck(deck: BhaDeck, *, ei_tolerance: float = 0.25, gauge: float | Non
     - `deck`: a `BhaDeck` from `load_deck`.
     - `ei_tolerance`: the RMS compliance deviation v above which a `BhaDeckWarning`
       says the uniform EI is a rough stand-in (0.25: a quarter).
-    - `gauge`: optional blade OD [m] for the first (near-bit) stabilizer instead of
-      the deck's (the tendency report's gauge sweep).
+    - `gauge`: optional blade OD [m] for one stabilizer instead of the deck's (the
+      tendency report's gauge sweep).
+    - `stabilizer`: which stabilizer `gauge` is for: its number from the bit (1, the
+      default, is the near-bit stabilizer) or its name (`stabilizer_index`). The last
+      stabilizer is the model's ideal one, whose gauge changes nothing: refused.
 
     **Returns:** a `ReducedBha` in SI units; raises `DeckError` naming the component
     when the pads do not lie between the bit and the first stabilizer.
@@ -482,10 +506,14 @@ def reduce_deck(deck: BhaDeck, *, ei_tolerance: float = 0.25, gauge: float | Non
     hole = deck.hole_diameter
     blade = [c.extra["blade_od"] for _, c in stabs]
     if gauge is not None:
+        k = stabilizer_index(deck, stabilizer)
+        if k == len(stabs) - 1:
+            raise DeckError(f"gauge of {stabs[k][1].label}: it is the model's ideal (last) stabilizer, whose "
+                            "clearance is not modelled; vary a stabilizer below it")
         if not (math.isfinite(gauge) and 0 < gauge <= hole * (1 + 1e-12)):
-            raise DeckError(f"gauge {gauge!r} m: the near-bit stabilizer's blade OD must be > 0 and at most the hole "
+            raise DeckError(f"gauge {gauge!r} m of {stabs[k][1].label}: a blade OD must be > 0 and at most the hole "
                             f"diameter {hole:.6g} m")
-        blade[0] = float(gauge)
+        blade[k] = float(gauge)
     clearance = tuple(0.5 * (hole - b) for b in blade[:-1])
     notes = []
     above = [c for c in comps if bottoms[c.index - 1] >= L]

@@ -11,7 +11,7 @@ the ideal last stabilizer, the latter from the global force balance
 
 Each sweep varies one quantity around the deck's `[drilling]` point: the weight on
 bit (ηΠ = ηW/F*), the RSS force magnitude (at the deck's toolface), and the blade OD
-of the near-bit stabilizer (its clearance). All cases share one compiled steady
+(the clearance) of each non-ideal stabilizer in turn, or of those chosen. All cases share one compiled steady
 state (the leaves change, not the structure).
 """
 
@@ -24,7 +24,7 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
-from ._deck import BhaDeck, DeckError, load_deck, reduce_deck
+from ._deck import BhaDeck, DeckError, load_deck, reduce_deck, stabilizer_index
 from ._steady import steady_state
 from ._units import UnitSystem, convert, from_physical
 
@@ -36,8 +36,13 @@ def _slug(unit: str) -> str:
         "²", "2").replace("³", "3"))
 
 
+def _gauge_key(name: str, u: UnitSystem) -> str:
+    """The column of a stabilizer's blade OD: ``gauge_od_<name>_<unit>``."""
+    return f"gauge_od_{_slug(name.replace(' ', '_'))}_{_slug(u.diameter)}"
+
+
 def tendency_columns(deck: BhaDeck | str, *, weight_on_bit: Any = None, rss_force: Any = None, gauge: Any = None,
-                     inclination_deg: float | None = None,
+                     stabilizer: Any = None, inclination_deg: float | None = None,
                      units: str | UnitSystem | None = "us") -> dict[str, np.ndarray]:
     """The tendency report as a dict of NumPy columns (what `tendency` puts in a DataFrame).
 
@@ -45,16 +50,21 @@ def tendency_columns(deck: BhaDeck | str, *, weight_on_bit: Any = None, rss_forc
 
     - `deck`: a `BhaDeck` or the path of a deck TOML file.
     - `weight_on_bit`, `rss_force`: the sweeps' values in `units`' force unit; `gauge`:
-      near-bit stabilizer blade ODs in its diameter unit. Default: the deck's
-      `[tendency]` ranges; a sweep with neither is skipped.
+      stabilizer blade ODs in its diameter unit. Default: the deck's `[tendency]`
+      ranges; a sweep with neither is skipped.
+    - `stabilizer`: whose blade OD the gauge sweep varies (the others keep the deck's):
+      a stabilizer's number from the bit (1: near-bit) or name, or a list of them, one
+      gauge sweep each. Default: every non-ideal stabilizer (all but the last) in turn.
     - `inclination_deg`: hole inclination for gravity (default: the deck's, else 0).
     - `units`: ``"us"`` (default), ``"si"`` or a `UnitSystem` for the inputs above and
       the force and gauge columns; the rates are always given in both °/100 ft and °/30 m.
 
     Computed in JAX's default float (float64 when ``jax_enable_x64`` is on).
 
-    **Returns:** one row per case: ``sweep`` (which quantity varies), the operating
-    point (WOB, RSS force, gauge), ``build_deg_per_100ft``, ``walk_deg_per_100ft``,
+    **Returns:** one row per case: ``sweep`` (which quantity varies), ``stabilizer``
+    (the name of the stabilizer whose gauge varies; empty for the other sweeps), the
+    operating point (WOB, RSS force, and ``gauge_od_<name>_<unit>``, the blade OD of
+    every non-ideal stabilizer), ``build_deg_per_100ft``, ``walk_deg_per_100ft``,
     ``build_deg_per_30m``, ``walk_deg_per_30m``, the side force magnitude at the bit and at
     each stabilizer (column names carry the unit and the stabilizer's name), and the
     steady state's residuals. Raises `DeckError` for a deck without the
@@ -84,50 +94,65 @@ def tendency_columns(deck: BhaDeck | str, *, weight_on_bit: Any = None, rss_forc
     inc = math.radians(d.get("inclination_deg", 0.0) if inclination_deg is None else inclination_deg)
     red0 = reduce_deck(deck)
     stab_blade = [c.extra["blade_od"] for c in deck.components if c.type == "stabilizer"]
+    names = red0.stabilizer_names
     if "gauge" in sweeps and len(stab_blade) < 2:
-        raise DeckError(f"[tendency] gauge: a gauge sweep needs a non-ideal near-bit stabilizer; the deck's only "
-                        f"stabilizer ({red0.stabilizer_names[0]!r}) is the model's ideal one, whose clearance is "
-                        "not modelled")
+        raise DeckError(f"[tendency] gauge: a gauge sweep needs a non-ideal stabilizer; the deck's only "
+                        f"stabilizer ({names[0]!r}) is the model's ideal one, whose clearance is not modelled")
+    if stabilizer is None:
+        chosen = list(range(len(stab_blade) - 1))
+    else:
+        if "gauge" not in sweeps:
+            raise DeckError("stabilizer: selects whose gauge the gauge sweep varies, but there is no gauge sweep")
+        sel = stabilizer if isinstance(stabilizer, (list, tuple)) else [stabilizer]
+        chosen = list(dict.fromkeys(stabilizer_index(deck, w) for w in sel))
+        for k in chosen:
+            if k == len(stab_blade) - 1:
+                raise DeckError(f"stabilizer {names[k]!r}: the last stabilizer is the model's ideal one, whose "
+                                "gauge changes nothing; choose one below it")
     W0, F0 = d["weight_on_bit"], d.get("rss_force", 0.0)
     tf = math.radians(d.get("rss_toolface_deg", 0.0))
     bit = {k: d[k] for k in ("eta", "chi", "epsilon", "walk_deg", "flip_deg") if k in d}
+    cases = [(name, None, v) for name, vals in sweeps.items() if name != "gauge" for v in vals]
+    if "gauge" in sweeps:
+        cases += [("gauge", k, v) for k in chosen for v in sweeps["gauge"]]
 
     rows: list[dict[str, Any]] = []
-    for name, values in sweeps.items():
-        for val in values:
-            W, F, g = W0, F0, stab_blade[0]
-            if name == "weight_on_bit":
-                W = float(val)
-            elif name == "rss_force":
-                F = float(val)
-            else:
-                g = float(val)
-            red = reduce_deck(deck, gauge=g) if name == "gauge" else red0
-            setup = from_physical(**red.physical(), weight_on_bit=W, **bit)
-            p, sc = setup.params, setup.scales
-            f = np.array([math.cos(tf), math.sin(tf)]) * F / float(sc.force)
-            s = steady_state(p, jnp.asarray(f, p.dtype), inc)
-            kappa = np.asarray(s.curvature, float)
-            fc = np.asarray(s.contact_force, float).reshape(-1, 2)
-            fb = np.asarray(s.bit_force, float)
-            lam = float(sum(p.segments))
-            load = np.array([-float(p.weight) * math.sin(inc), 0.0])
-            f_ideal = -fb - f - fc.sum(axis=0) - lam * load
-            Fs = float(sc.force)
-            rate = lambda k, unit: float(convert(k / float(sc.length), "rad/m", unit))  # noqa: E731
-            force = lambda x: float(convert(np.hypot(*x) * Fs, "N", u.force))  # noqa: E731
-            row = {"sweep": name, f"weight_on_bit_{_slug(u.force)}": convert(W, "N", u.force),
-                   f"rss_force_{_slug(u.force)}": convert(F, "N", u.force),
-                   f"gauge_od_{_slug(u.diameter)}": convert(g, "m", u.diameter),
-                   "build_deg_per_100ft": rate(kappa[0], "°/100ft"), "walk_deg_per_100ft": rate(kappa[1], "°/100ft"),
-                   "build_deg_per_30m": rate(kappa[0], "°/30m"), "walk_deg_per_30m": rate(kappa[1], "°/30m"),
-                   f"side_force_bit_{_slug(u.force)}": force(fb)}
-            for i, sname in enumerate(red.stabilizer_names):
-                fi = fc[i] if i < len(fc) else f_ideal
-                row[f"side_force_{_slug(sname.replace(' ', '_'))}_{_slug(u.force)}"] = force(fi)
-            row["residual"] = float(s.residual)
-            row["ncp_residual"] = float(s.ncp_residual)
-            rows.append(row)
+    for name, k_stab, val in cases:
+        W, F, blades = W0, F0, list(stab_blade)
+        if name == "weight_on_bit":
+            W = float(val)
+        elif name == "rss_force":
+            F = float(val)
+        else:
+            blades[k_stab] = float(val)
+        red = reduce_deck(deck, gauge=float(val), stabilizer=k_stab + 1) if name == "gauge" else red0
+        setup = from_physical(**red.physical(), weight_on_bit=W, **bit)
+        p, sc = setup.params, setup.scales
+        f = np.array([math.cos(tf), math.sin(tf)]) * F / float(sc.force)
+        s = steady_state(p, jnp.asarray(f, p.dtype), inc)
+        kappa = np.asarray(s.curvature, float)
+        fc = np.asarray(s.contact_force, float).reshape(-1, 2)
+        fb = np.asarray(s.bit_force, float)
+        lam = float(sum(p.segments))
+        load = np.array([-float(p.weight) * math.sin(inc), 0.0])
+        f_ideal = -fb - f - fc.sum(axis=0) - lam * load
+        Fs = float(sc.force)
+        rate = lambda k, unit: float(convert(k / float(sc.length), "rad/m", unit))  # noqa: E731
+        force = lambda x: float(convert(np.hypot(*x) * Fs, "N", u.force))  # noqa: E731
+        row = {"sweep": name, "stabilizer": "" if k_stab is None else names[k_stab],
+               f"weight_on_bit_{_slug(u.force)}": convert(W, "N", u.force),
+               f"rss_force_{_slug(u.force)}": convert(F, "N", u.force)}
+        for i in range(len(blades) - 1):
+            row[_gauge_key(names[i], u)] = convert(blades[i], "m", u.diameter)
+        row |= {"build_deg_per_100ft": rate(kappa[0], "°/100ft"), "walk_deg_per_100ft": rate(kappa[1], "°/100ft"),
+                "build_deg_per_30m": rate(kappa[0], "°/30m"), "walk_deg_per_30m": rate(kappa[1], "°/30m"),
+                f"side_force_bit_{_slug(u.force)}": force(fb)}
+        for i, sname in enumerate(red.stabilizer_names):
+            fi = fc[i] if i < len(fc) else f_ideal
+            row[f"side_force_{_slug(sname.replace(' ', '_'))}_{_slug(u.force)}"] = force(fi)
+        row["residual"] = float(s.residual)
+        row["ncp_residual"] = float(s.ncp_residual)
+        rows.append(row)
     cols = list(rows[0])
     return {c: np.asarray([r[c] for r in rows]) for c in cols}
 
@@ -156,20 +181,27 @@ def tendency(deck: BhaDeck | str, **kwargs: Any) -> Any:
 
 def plot_tendency(columns: Any, *, title: str | None = None) -> Any:
     """Figure of a tendency report (`tendency_columns` or `tendency`'s DataFrame):
-    one column of panels per sweep, build and walk (°/100 ft, °/30 m on the right
-    axis) above and the side forces below. Returns the `Figure`."""
+    one column of panels per sweep (a gauge sweep per stabilizer), build and walk
+    (°/100 ft, °/30 m on the right axis) above and the side forces below. Returns the
+    `Figure`."""
     import matplotlib.pyplot as plt
 
     cols = {k: np.asarray(columns[k]) for k in columns}
-    sweeps = list(dict.fromkeys(cols["sweep"].tolist()))
-    xkey = {s: next(k for k in cols if k.startswith({"weight_on_bit": "weight_on_bit_", "rss_force": "rss_force_",
-                                                      "gauge": "gauge_od_"}[s])) for s in sweeps}
+    which = cols["stabilizer"] if "stabilizer" in cols else np.full(len(cols["sweep"]), "")
+    sweeps = list(dict.fromkeys(zip(cols["sweep"].tolist(), which.tolist())))
+
+    def xkey(s, name):
+        prefix = {"weight_on_bit": "weight_on_bit_", "rss_force": "rss_force_",
+                  "gauge": f"gauge_od_{_slug(name.replace(' ', '_'))}_"}[s]
+        return next(k for k in cols if k.startswith(prefix) and "_" not in k[len(prefix):])
+
     forces = [k for k in cols if k.startswith("side_force_")]
     fig, axes = plt.subplots(2, len(sweeps), figsize=(4.2 * len(sweeps), 6.4), squeeze=False, sharey="row")
     to30 = float(convert(1.0, "°/100ft", "°/30m"))
-    for j, s in enumerate(sweeps):
-        m = cols["sweep"] == s
-        x = cols[xkey[s]][m]
+    for j, (s, name) in enumerate(sweeps):
+        m = (cols["sweep"] == s) & (which == name)
+        xk = xkey(s, name)
+        x = cols[xk][m]
         ax = axes[0, j]
         ax.plot(x, cols["build_deg_per_100ft"][m], "o-", label="build")
         ax.plot(x, cols["walk_deg_per_100ft"][m], "s--", label="walk")
@@ -185,8 +217,8 @@ def plot_tendency(columns: Any, *, title: str | None = None) -> Any:
         for k in forces:
             ax2.plot(x, cols[k][m], ".-", label=k[len("side_force_"):])
         ax2.grid(alpha=0.3)
-        unit = xkey[s].split("_")[-1]
-        ax2.set_xlabel(f"{s.replace('_', ' ')} [{unit}]" if s != "gauge" else f"near-bit stabilizer blade OD [{unit}]")
+        unit = xk.split("_")[-1]
+        ax2.set_xlabel(f"{s.replace('_', ' ')} [{unit}]" if s != "gauge" else f"{name} blade OD [{unit}]")
         if j == 0:
             ax2.set_ylabel(f"side force [{forces[0].rsplit('_', 1)[-1]}]" if forces else "side force")
             ax2.legend(fontsize=7)

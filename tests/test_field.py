@@ -526,3 +526,97 @@ def test_run_in_us_and_si_units_convert_exactly(tmp_path, monkeypatch):
     assert np.max(si["dls_deg_per_30m"]) > 1.0 and np.max(si["contact_force_1_kn"]) > 0.0
     np.testing.assert_allclose(seen["ft"] * 0.3048, seen["m"], rtol=1e-13)
     assert (tmp_path / "us" / "survey.csv").read_text() == (tmp_path / "si" / "survey.csv").read_text()  # SI both
+
+
+THREE_STAB = ONE_STAB.split("[[component]]\ntype = \"stabilizer\"")[0] + """[[component]]
+type = "stabilizer"
+name = "near-bit"
+length = 1.0
+od = 0.1714
+id = 0.0572
+blade_od = 0.2127
+youngs_modulus = 2.0e11
+density = 7800.0
+[[component]]
+type = "collar"
+length = 4.0
+od = 0.1714
+id = 0.0572
+youngs_modulus = 2.0e11
+density = 7800.0
+[[component]]
+type = "stabilizer"
+name = "string"
+length = 1.0
+od = 0.1714
+id = 0.0572
+blade_od = 0.2100
+youngs_modulus = 2.0e11
+density = 7800.0
+[[component]]
+type = "collar"
+length = 4.0
+od = 0.1714
+id = 0.0572
+youngs_modulus = 2.0e11
+density = 7800.0
+[[component]]
+type = "stabilizer"
+name = "top"
+length = 1.0
+od = 0.1714
+id = 0.0572
+blade_od = 0.2159
+youngs_modulus = 2.0e11
+density = 7800.0
+[drilling]
+weight_on_bit = 60.0
+rss_force = 5.0
+inclination_deg = 40.0
+eta = 30.0
+epsilon = 0.1
+"""
+
+
+def test_gauge_sweep_varies_each_stabilizer(tmp_path):
+    deck = _deck.parse_deck(THREE_STAB)
+    red = _deck.reduce_deck(deck)
+    assert red.stabilizer_positions == pytest.approx((4.0, 9.0, 14.0), rel=1e-14)  # by hand from the lengths
+    g = [0.214, 0.211]
+    cols = _tendency.tendency_columns(deck, gauge=g, units="si")  # every non-ideal stabilizer in turn
+    assert cols["sweep"].tolist() == ["gauge"] * 4 and cols["stabilizer"].tolist() == ["near-bit"] * 2 + ["string"] * 2
+    np.testing.assert_allclose(cols["gauge_od_nearbit_m"], [0.214, 0.211, 0.2127, 0.2127], rtol=1e-15)
+    np.testing.assert_allclose(cols["gauge_od_string_m"], [0.2100, 0.2100, 0.214, 0.211], rtol=1e-15)
+    hole, inc = 0.2159, math.radians(40.0)
+    for j in range(4):
+        # the independent check: steady_state of the deck's BHA with that stabilizer's clearance set by hand
+        clear = np.array([hole - cols["gauge_od_nearbit_m"][j], hole - cols["gauge_od_string_m"][j]]) / 2
+        setup = bpm.from_physical(**{**red.physical(), "clearance": clear}, weight_on_bit=60e3, eta=30.0, epsilon=0.1)
+        ell, Fs = float(setup.scales.length), float(setup.scales.force)
+        s = bpm.steady_state(setup.params, np.array([5e3 / Fs, 0.0]), inc)
+        kappa = np.asarray(s.curvature)
+        assert cols["build_deg_per_30m"][j] == pytest.approx(kappa[0] / ell * 30 * 180 / math.pi, rel=1e-10)
+        assert cols["side_force_string_kN"][j] == pytest.approx(
+            float(np.hypot(*np.asarray(s.contact_force)[1])) * Fs / 1e3, rel=1e-10, abs=1e-9)
+    # the two stabilizers' gauges act differently, and each sweep moves the rates
+    b = cols["build_deg_per_30m"]
+    assert abs(b[0] - b[1]) > 1e-4 and abs(b[2] - b[3]) > 1e-4 and abs((b[0] - b[1]) - (b[2] - b[3])) > 1e-4
+    one = _tendency.tendency_columns(deck, gauge=g, stabilizer="string", units="si")
+    np.testing.assert_allclose(one["build_deg_per_30m"], b[2:], rtol=1e-12)
+    assert _tendency.tendency_columns(deck, gauge=g, stabilizer=[2], units="si")["stabilizer"].tolist() == ["string"] * 2
+    with pytest.raises(_deck.DeckError, match="'top': the last stabilizer is the model's ideal one"):
+        _tendency.tendency_columns(deck, gauge=g, stabilizer=3, units="si")
+    with pytest.raises(_deck.DeckError, match=r"stabilizer 'mid': no stabilizer of that name; .*1 'near-bit'"):
+        _tendency.tendency_columns(deck, gauge=g, stabilizer="mid", units="si")
+    fig = _tendency.plot_tendency(cols)
+    assert [a.get_xlabel() for a in fig.axes[2:4]] == ["near-bit blade OD [m]", "string blade OD [m]"]
+    # the command's --stabilizer
+    from bpm_jax.__main__ import main
+
+    (tmp_path / "bha.toml").write_text(THREE_STAB + "[tendency]\ngauge = [0.214, 0.211]\n")
+    assert main(["tendency", str(tmp_path / "bha.toml"), "--units", "si", "--stabilizer", "2", "--out",
+                 str(tmp_path / "o")]) == 0
+    lines = (tmp_path / "o" / "tendency.csv").read_text().splitlines()[1:]
+    k = lines[0].split(",").index("build_deg_per_30m")
+    assert [r.split(",")[1] for r in lines[1:]] == ["string", "string"]
+    np.testing.assert_allclose([float(r.split(",")[k]) for r in lines[1:]], b[2:], rtol=1e-5)
