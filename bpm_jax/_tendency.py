@@ -105,16 +105,18 @@ def tendency_columns(deck: BhaDeck | str, *, weight_on_bit: Any = None, rss_forc
             raise DeckError("stabilizer: selects whose gauge the gauge sweep varies, but there is no gauge sweep")
         sel = stabilizer if isinstance(stabilizer, (list, tuple)) else [stabilizer]
         chosen = list(dict.fromkeys(stabilizer_index(deck, w) for w in sel))
-        for k in chosen:
-            if k == len(stab_blade) - 1:
-                raise DeckError(f"stabilizer {names[k]!r}: the last stabilizer is the model's ideal one, whose "
+        for ks in chosen:
+            if ks == len(stab_blade) - 1:
+                raise DeckError(f"stabilizer {names[ks]!r}: the last stabilizer is the model's ideal one, whose "
                                 "gauge changes nothing; choose one below it")
     W0, F0 = d["weight_on_bit"], d.get("rss_force", 0.0)
     tf = math.radians(d.get("rss_toolface_deg", 0.0))
     bit = {k: d[k] for k in ("eta", "chi", "epsilon", "walk_deg", "flip_deg") if k in d}
-    cases = [(name, None, v) for name, vals in sweeps.items() if name != "gauge" for v in vals]
+    # (sweep, index of the stabilizer whose gauge varies or -1, value)
+    cases: list[tuple[str, int, float]] = [(name, -1, float(v)) for name, vals in sweeps.items() if name != "gauge"
+                                           for v in vals]
     if "gauge" in sweeps:
-        cases += [("gauge", k, v) for k in chosen for v in sweeps["gauge"]]
+        cases += [("gauge", k, float(v)) for k in chosen for v in sweeps["gauge"]]
 
     rows: list[dict[str, Any]] = []
     for name, k_stab, val in cases:
@@ -139,7 +141,7 @@ def tendency_columns(deck: BhaDeck | str, *, weight_on_bit: Any = None, rss_forc
         Fs = float(sc.force)
         rate = lambda k, unit: float(convert(k / float(sc.length), "rad/m", unit))  # noqa: E731
         force = lambda x: float(convert(np.hypot(*x) * Fs, "N", u.force))  # noqa: E731
-        row = {"sweep": name, "stabilizer": "" if k_stab is None else names[k_stab],
+        row = {"sweep": name, "stabilizer": "" if k_stab < 0 else names[k_stab],
                f"weight_on_bit_{_slug(u.force)}": convert(W, "N", u.force),
                f"rss_force_{_slug(u.force)}": convert(F, "N", u.force)}
         for i in range(len(blades) - 1):
