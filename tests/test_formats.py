@@ -244,3 +244,29 @@ def test_minimum_curvature_agrees_with_welleng(case):
         np.testing.assert_allclose(mine, their, rtol=1e-6, atol=1e-6 * scale)
     # welleng's own dogleg severity is in °/30 m for metre depths
     np.testing.assert_allclose(ours.dls[1:], np.asarray(theirs.dls)[1:], rtol=1e-6, atol=1e-9)
+
+
+WITSML_SUBSET = Path(__file__).parent / "data" / "witsml20_subset" / "witsml_trajectory_subset.xsd"
+
+
+def test_written_witsml_validates_against_the_schema_subset(tmp_path):
+    # NOT the official Energistics XSD (which could not be obtained, see docs/field.md): a
+    # hand-written subset, tests/data/witsml20_subset/, of the WITSML 2.0 Trajectory and
+    # common v2.1 sequences, required elements and enumerations, validated with lxml
+    etree = pytest.importorskip("lxml.etree")
+    schema = etree.XMLSchema(etree.parse(str(WITSML_SUBSET)))
+    s = bpm.survey_from_stations(np.array([0.0, 30.0, 75.0, 120.0]), np.array([0.0, 2.0, 5.0, 9.0]),
+                                 np.array([0.0, 10.0, 12.0, 20.0]))
+    for kw in (dict(), dict(depth_unit="ft", dls_unit="°/100ft",
+                            reference=SurveyReference("magnetic", declination_deg=-3.5, tvd_datum="MSL"))):
+        doc = etree.parse(write_survey_witsml(tmp_path / "s.xml", s, **kw))
+        assert schema.validate(doc), schema.error_log
+    # the schema can fail: stations' elements out of order, an unknown azimuth reference,
+    # a missing required uom
+    text = (tmp_path / "s.xml").read_text()
+    md = next(line for line in text.splitlines() if "<Md " in line)
+    tvd = next(line for line in text.splitlines() if "<Tvd " in line)
+    for bad in (text.replace(md + "\n" + tvd, tvd + "\n" + md, 1), text.replace("magnetic north", "compass north"),
+                text.replace('<Incl uom="dega">', "<Incl>", 1)):
+        assert bad != text
+        assert not schema.validate(etree.fromstring(bad.encode())), bad[:200]
