@@ -65,6 +65,7 @@ from ._limit_cycle import RotatingWave as RotatingWave
 from ._limit_cycle import rotating_waves as rotating_waves
 from ._limit_cycle import spiral_branch as spiral_branch
 from ._limit_cycle import spiral_limit_cycle as spiral_limit_cycle
+from ._mpc import RecedingHorizon as RecedingHorizon
 from ._observers import FinalState as FinalState
 from ._observers import Observer as Observer
 from ._observers import SaveAll as SaveAll

@@ -148,6 +148,7 @@ class ControlContext(NamedTuple):
     dt: float  # static length between two stations (units of ℓ1)
     dtype: Any
     actuator: Actuator
+    steps_per_unit: int = 0  # static grid density of the rollout (h = 1/steps_per_unit)
 
 
 def _clip_norm(v, limit):
@@ -177,6 +178,10 @@ class Controller:
 
     sensor: Sensor
     actuator: Actuator
+
+    def check(self, steps_per_unit: int) -> None:
+        """Python-side checks against the rollout's grid (before anything compiles);
+        `check_controller` calls it after the sensor's checks. Default: none."""
 
     def init(self, ctx: ControlContext) -> Any:
         raise NotImplementedError  # pragma: no cover - interface
@@ -259,7 +264,8 @@ register_validated_pytree(PIDHold, ("target", "kp", "ki", "kd", "sensor", "actua
 def check_controller(controller, steps_per_unit: int):
     """Python-side validation against the grid; returns ``(delay, interval)`` in steps."""
     if not isinstance(controller, Controller):
-        raise ValueError(f"controller must be None or a bpm_jax controller (e.g. PIDHold), got {controller!r}")
+        raise ValueError(f"controller must be None or a bpm_jax controller (PIDHold, RecedingHorizon), "
+                         f"got {controller!r}")
     sensor = controller.sensor
     delay = _whole_steps("Sensor offset", sensor.offset, steps_per_unit)
     interval = 1 if sensor.survey_interval is None else _whole_steps("Sensor survey_interval",
@@ -267,6 +273,7 @@ def check_controller(controller, steps_per_unit: int):
     noise = _values(sensor.noise)
     if sensor.key is None and noise is not None and np.any(noise > 0):
         raise ValueError("Sensor noise > 0 needs a PRNG key (Sensor(key=jax.random.key(0), ...))")
+    controller.check(int(steps_per_unit))
     return delay, interval
 
 
@@ -279,7 +286,7 @@ def _steps(controller, grid):
 
 def _context(controller, grid, dtype):
     _, interval = _steps(controller, grid)
-    return ControlContext(interval * grid.h, dtype, controller.actuator)
+    return ControlContext(interval * grid.h, dtype, controller.actuator, grid.steps_per_unit)
 
 
 def loop_init(controller, grid, dtype, initial_direction):
