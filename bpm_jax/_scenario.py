@@ -451,6 +451,8 @@ def _with_units(doc):
         return float(q.to(unit))
 
     def walk(v, where, unit):
+        if isinstance(v, dict):  # a {start, stop, num} range
+            return {k: walk(x, f"{where}.{k}", unit) if k in ("start", "stop") else x for k, x in v.items()}
         return [walk(x, where, unit) for x in v] if isinstance(v, list) else one(v, where, unit)
 
     for tname in _UNIT_TABLES:
@@ -459,7 +461,7 @@ def _with_units(doc):
             continue
         for k, v in t.items():
             where = f"[{tname}] {k}"
-            if not (isinstance(v, str) or isinstance(v, list) and any(isinstance(x, (str, list)) for x in v)):
+            if not (isinstance(v, (str, dict)) or isinstance(v, list) and any(isinstance(x, (str, list)) for x in v)):
                 continue
             unit = _key_unit(tname, k)
             if unit is None:

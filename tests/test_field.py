@@ -406,6 +406,8 @@ step_at_m = "30 ft"
 [run]
 length_m = "240 ft"
 steps_per_unit = 20
+[stability]
+walk_deg = {start = "-0.5 rad", stop = "30 deg", num = 3}
 """
 SI_SCENARIO = f"""
 [physical]
@@ -424,6 +426,8 @@ step_at_m = {30 * 0.3048!r}
 [run]
 length_m = {240 * 0.3048!r}
 steps_per_unit = 20
+[stability]
+walk_deg = {{start = {-0.5 * 180 / math.pi!r}, stop = 30.0, num = 3}}
 """
 
 
@@ -441,6 +445,15 @@ def test_scenario_values_with_units_are_the_si_numbers(tmp_path):
     np.testing.assert_allclose(np.asarray(us.rss.forces), np.asarray(si.rss.forces), rtol=1e-14)
     assert float(us.rss_limit) == pytest.approx(float(si.rss_limit), rel=1e-14)
     assert float(us.scales.length) == pytest.approx(12 * 0.3048, rel=1e-15)
+    np.testing.assert_allclose(us.stability["curves"]["walk"], [-0.5, (math.pi / 6 - 0.5) / 2, math.pi / 6],
+                               rtol=1e-14)
+    np.testing.assert_allclose(us.stability["curves"]["walk"], si.stability["curves"]["walk"], rtol=1e-14)
+    # a scaled scenario has no physical outputs to put in units
+    from bpm_jax.__main__ import main
+
+    scaled = Path(bpm.__file__).parent / "scenarios" / "benchmark_step.toml"
+    with pytest.raises(SystemExit, match="--units needs a \\[physical\\] scenario"):
+        main(["run", str(scaled), "--units", "us", "--out", str(tmp_path / "o")])
 
 
 def test_scenario_references_a_deck_relative_to_itself(tmp_path):
