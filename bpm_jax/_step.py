@@ -276,24 +276,20 @@ def gauge_radius(tilt_limit, dtype=None):
 def _model(params: Params, grid: Grid, dtype, smoothing=None, profile=None) -> _Model:
     n = params.n_stabilizers
     mt = grid.n_contacts
-    z4 = jnp.zeros((4,), dtype)
-    zf = jnp.zeros((mt, 2), dtype)
-    zs = jnp.zeros((), dtype)
     zc = jnp.zeros((n, 2), dtype)
     zr = jnp.zeros((2,), dtype)
 
-    # the response to gravity along plane 2, s = (σ, 0) (plane 3's follows by isotropy)
-    def rates(x, fc, s):
-        return _evaluate(params, x, fc, jnp.stack([s, 0.0 * s]), zc, zc, zr)[0]
+    # The model is affine in (x, F_c, σ) with gravity along plane 2, s = (σ, 0)
+    # (plane 3's follows by isotropy): its maps are one Jacobian at zero, taken in
+    # one forward-mode pass (one traced copy of the model, not one per block).
+    def rates_and_offsets(v):
+        x, fc, s = v[:4], v[4:-1].reshape(mt, 2), v[-1]
+        out = _evaluate(params, x, fc, jnp.stack([s, 0.0 * s]), zc, zc, zr)
+        return out[0], out[4]
 
-    def defl(x, fc, s):
-        return _evaluate(params, x, fc, jnp.stack([s, 0.0 * s]), zc, zc, zr)[4]
-
-    A = jax.jacfwd(rates, 0)(z4, zf, zs)
-    B = jax.jacfwd(rates, 1)(z4, zf, zs)
-    a_sigma = jax.jacfwd(rates, 2)(z4, zf, zs)
-    Q = jax.jacfwd(defl, 0)(z4, zf, zs)
-    q_sigma = jax.jacfwd(defl, 2)(z4, zf, zs)
+    J_rates, J_offsets = jax.jacfwd(rates_and_offsets)(jnp.zeros((4 + 2 * mt + 1,), dtype))
+    A, B, a_sigma = J_rates[:, :4], J_rates[:, 4:-1].reshape(4, mt, 2), J_rates[:, -1]
+    Q, q_sigma = J_offsets[..., :4], J_offsets[..., -1]
     hg = grid.h * rk.GAMMA
     Minv = jnp.linalg.inv(jnp.eye(4, dtype=dtype) - hg * A)
     QMinv = jnp.einsum("iak,kl->ial", Q, Minv)
