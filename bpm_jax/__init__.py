@@ -41,6 +41,14 @@ from ._deck import deck_setup as deck_setup
 from ._deck import load_deck as load_deck
 from ._deck import parse_deck as parse_deck
 from ._deck import reduce_deck as reduce_deck
+from ._design import MonteCarloResult as MonteCarloResult
+from ._design import RobustAbscissa as RobustAbscissa
+from ._design import TrackingError as TrackingError
+from ._design import TuneResult as TuneResult
+from ._design import monte_carlo as monte_carlo
+from ._design import robust_abscissa as robust_abscissa
+from ._design import tracking_error as tracking_error
+from ._design import tune_gains as tune_gains
 from ._exact import ExactState as ExactState
 from ._exact import ExactStepOutput as ExactStepOutput
 from ._exact import ExactTrajectory as ExactTrajectory

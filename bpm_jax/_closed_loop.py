@@ -285,13 +285,19 @@ def _loop_abscissa(law, segments, gains, d, order, iterations=12):
             return jnp.where(ok, x - step, x), J
 
         x, J = jax.lax.fori_loop(0, iterations, newton, (x0, jnp.eye(2, dtype=x0.dtype)))
-        good = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(J)) & (jnp.abs(x[0] + 1j * x[1] - s0) < 0.1 * (1 + jnp.abs(s0)))
+        good = (jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(J))
+                & (jnp.abs((x[0] - x0[0]) + 1j * (x[1] - x0[1])) < 0.1 * (1 + jnp.abs(s0))))
         return x, J, good
 
-    # the pair's forward-whirl root is at +ω or −ω: Newton from both
+    # the pair's forward-whirl root is at +ω or −ω: Newton from both, keeping the one
+    # that stays nearest its start. With walk the forward and backward whirls differ,
+    # and from the start that is not a root of the forward block Newton converges to
+    # a neighbouring root of that block (another pair, ~0.2 away on the benchmark),
+    # which a loose tolerance alone accepted
     x0 = jnp.stack([s0.real, s0.imag])
-    xs, Js, goods = jax.vmap(solve)(jnp.stack([x0, x0 * jnp.asarray([1.0, -1.0], x0.dtype)]))
-    k = jnp.where(goods[0], 0, 1)
+    starts = jnp.stack([x0, x0 * jnp.asarray([1.0, -1.0], x0.dtype)])
+    xs, Js, goods = jax.vmap(solve)(starts)
+    k = jnp.argmin(jnp.where(goods, jnp.sum((xs - starts) ** 2, axis=1), jnp.inf))
     x, J, good = xs[k], Js[k], goods[k]
     x = jnp.where(good, x, x0)
     J = jnp.where(good, J, jnp.eye(2, dtype=x0.dtype))

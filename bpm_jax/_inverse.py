@@ -43,6 +43,7 @@ import numpy as np
 import optax
 
 from ._actuation import RssSchedule, rss_piecewise
+from ._control import Controller, check_controller
 from ._options import DEFAULT_STEPS_PER_UNIT, _check_walls, _n_steps
 from ._params import Params, _values
 from ._rollout import simulate
@@ -357,7 +358,8 @@ def _sim_options(data, sim_key):
     checkpoint, smooth_on, sweeps, polish, kin = sim_key
     return dict(initial_inclination=data["init"], initial_bit_inclination=data["bit_init"], ncp_sweeps=sweeps,
                 ncp_polish=polish, checkpoint=checkpoint, contact_smoothing=data["mu"] if smooth_on else None,
-                clearance_profile=data["clearance_profile"], kinematics=kin, initial_azimuth=data["azimuth"])
+                clearance_profile=data["clearance_profile"], kinematics=kin, initial_azimuth=data["azimuth"],
+                controller=data.get("controller"))
 
 
 def _sim_key(checkpoint, contact_smoothing, ncp_sweeps, ncp_polish, kin):
@@ -369,9 +371,12 @@ def _optional_array(x, dtype):
 
 
 def _check_sim_options(params, initial_inclination, initial_bit_inclination, contact_smoothing, clearance_profile,
-                       kinematics="angles", rss_frame="transported", initial_azimuth=0.0):
+                       kinematics="angles", rss_frame="transported", initial_azimuth=0.0, controller=None,
+                       steps_per_unit=DEFAULT_STEPS_PER_UNIT):
     """The same checks `simulate` makes, before anything compiles; returns the kinematics."""
     kin = as_kinematics(kinematics, rss_frame)
+    if controller is not None:
+        check_controller(controller, int(steps_per_unit))
     kin.prepare(jnp.zeros(2), initial_inclination, initial_bit_inclination, initial_azimuth, jnp.result_type(float))
     _check_walls(params, clearance_profile, contact_smoothing)
     check_smoothing(contact_smoothing)
@@ -418,6 +423,7 @@ def plan_rss(
     kinematics: Literal["angles", "exact"] | Kinematics = "angles",
     initial_azimuth: ArrayLike | None = None,
     rss_frame: Literal["transported", "high_side"] = "transported",
+    controller: Controller | None = None,
 ) -> PlanResult:
     """Plan a piecewise-constant RSS force schedule that steers the hole to `target`.
 
@@ -451,6 +457,11 @@ def plan_rss(
     - `initial_azimuth`: the exact kinematics' reference azimuth φ0 (radians), as in
       `simulate`; default (``None``): the target's `azimuth0_deg`, which must agree
       with it where both are given (they name the same plane 2).
+    - `controller`: ``None`` (default: the schedule is the applied force) or a
+      controller closing the loop, as in `simulate`: the schedule is then the loop's
+      feed-forward, planned through the closed loop (the trajectory's `rss_force` is
+      the applied force; `max_force` and `at_limit` bound the feed-forward only, the
+      controller's `Actuator` the applied force).
 
     **Returns:** a `PlanResult` (schedule, trajectory, losses, limit flags, convergence).
 
@@ -493,7 +504,7 @@ def plan_rss(
         raise ValueError(f"initial_azimuth = {float(initial_azimuth)!r} rad and the target's azimuth0_deg = "
                          f"{float(target.azimuth0_deg)!r} name plane 2 differently; give one of them")
     kin = _check_sim_options(params, initial_inclination, initial_bit_inclination, contact_smoothing,
-                             clearance_profile, kinematics, rss_frame, initial_azimuth)
+                             clearance_profile, kinematics, rss_frame, initial_azimuth, controller, steps_per_unit)
     fmax_b = np.broadcast_to(fmax, (2,)).copy() if limit == "box" else fmax
 
     dtype = jnp.result_type(float)
@@ -501,7 +512,7 @@ def plan_rss(
                                 init=jnp.asarray(initial_inclination, dtype), smooth=jnp.asarray(smoothness, dtype),
                                 mu=jnp.asarray(1.0 if contact_smoothing is None else contact_smoothing, dtype),
                                 bit_init=_optional_array(initial_bit_inclination, dtype), clearance_profile=clearance_profile,
-                                azimuth=jnp.asarray(initial_azimuth, dtype))
+                                azimuth=jnp.asarray(initial_azimuth, dtype), controller=controller)
     if target.profile is not None:
         _check_stations(target.profile, length, "profile")
         data.update(profile_xi=jnp.asarray(target.profile.xi, dtype),
@@ -531,7 +542,7 @@ def plan_rss(
     traj = simulate(params, schedule, length, steps_per_unit, initial_inclination=initial_inclination,
                     initial_bit_inclination=initial_bit_inclination, ncp_sweeps=ncp_sweeps, ncp_polish=ncp_polish,
                     contact_smoothing=contact_smoothing, clearance_profile=clearance_profile, kinematics=kin,
-                    initial_azimuth=initial_azimuth)
+                    initial_azimuth=initial_azimuth, controller=controller)
     return PlanResult(schedule, traj, target_loss, objective, history * float(data["scale"]), at, converged,
                       len(history) - 1)
 
@@ -646,6 +657,7 @@ def fit_params(
     kinematics: Literal["angles", "exact"] | Kinematics = "angles",
     initial_azimuth: ArrayLike = 0.0,
     rss_frame: Literal["transported", "high_side"] = "transported",
+    controller: Controller | None = None,
 ) -> FitResult:
     """Fit chosen `Params` leaves to an observed direction record under a known schedule.
 
@@ -672,6 +684,10 @@ def fit_params(
       kinematics shares (for ``"exact"``, those of the exact tangent about
       `initial_azimuth`).
     - `optimizer`, `max_steps`, `tol`: as in `plan_rss`.
+    - `controller`: ``None`` (default: `rss` is the applied force) or the controller
+      that steered the observed hole, as in `simulate` (`rss` is then its
+      feed-forward): the leaves are fitted through the closed loop, the controller
+      (its gains, and a `RecedingHorizon`'s own model) held fixed.
 
     **Returns:** a `FitResult`: estimates, Gauss–Newton standard errors
     ``sqrt(diag σ² (JᵀJ)⁻¹)`` with J the Jacobian of the weighted residuals in natural
@@ -700,7 +716,7 @@ def fit_params(
     length = float(length)
     _check_stations(observed, length, "observed")
     kin = _check_sim_options(params, initial_inclination, initial_bit_inclination, contact_smoothing,
-                             clearance_profile, kinematics, rss_frame, initial_azimuth)
+                             clearance_profile, kinematics, rss_frame, initial_azimuth, controller, steps_per_unit)
 
     dtype = jnp.result_type(float)
     start, shapes, names = [], [], []
@@ -723,7 +739,7 @@ def fit_params(
                 xi=jnp.asarray(observed.xi, dtype), obs=jnp.asarray(observed.direction, dtype),
                 w=jnp.asarray(w, dtype), mu=jnp.asarray(1.0 if contact_smoothing is None else contact_smoothing, dtype),
                 bit_init=_optional_array(initial_bit_inclination, dtype), clearance_profile=clearance_profile,
-                azimuth=jnp.asarray(initial_azimuth, dtype))
+                azimuth=jnp.asarray(initial_azimuth, dtype), controller=controller)
     sim_key = _sim_key(checkpoint, contact_smoothing, ncp_sweeps, ncp_polish, kin)
     vg, jr, natural, build = _fitter(params.segments, length, int(steps_per_unit), which, tuple(shapes), sim_key)
     u0 = jnp.asarray(np.concatenate([_to_u(n, s) for n, s in zip(which, start)]), dtype)
@@ -751,6 +767,6 @@ def fit_params(
     traj = simulate(fitted, rss, length, steps_per_unit, initial_inclination=initial_inclination,
                     initial_bit_inclination=initial_bit_inclination, ncp_sweeps=ncp_sweeps, ncp_polish=ncp_polish,
                     contact_smoothing=contact_smoothing, clearance_profile=clearance_profile, kinematics=kin,
-                    initial_azimuth=initial_azimuth)
+                    initial_azimuth=initial_azimuth, controller=controller)
     return FitResult(fitted, estimates, errors, tuple(names), cov, math.sqrt(sigma2), traj,
                      history * float(data["scale"]), converged, len(history) - 1)

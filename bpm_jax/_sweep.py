@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._actuation import per_step_forces
+from ._control import Controller, check_controller
 from ._metrics import _PER_STAB_METRICS, _PLANES, METRICS, STATUS, _columns
 from ._observers import StabilityMetrics
 from ._options import _check_walls, _chunk_size, _n_steps
@@ -426,16 +427,17 @@ def _case_params(leaves, grid):
 
 
 @functools.partial(jax.jit, static_argnums=(3, 4, 5, 6, 9, 10))
-def _chunk(leaves, forces, start, grid, N, dtype, chunk, smoothing, profile, kin, observer):
+def _chunk(leaves, forces, start, grid, N, dtype, chunk, smoothing, profile, kin, observer, controller=None):
     """One chunk of cases: `simulate`'s rollout (`_rollout._simulate`) with the
     `StabilityMetrics` observer, vmapped over the cases' leaves (and, when it is swept,
-    the factor ``rss_scale`` on the shared force schedule)."""
+    the factor ``rss_scale`` on the shared force schedule); `controller` (a traced
+    pytree shared by every case, or ``None``) closes each case's loop."""
     def one(lv):
         lv = dict(lv)
         scale = lv.pop(RSS_SCALE, None)
         f = forces if scale is None else forces * scale
         return _simulate(_case_params(lv, grid), f, start, grid, N, dtype, chunk, smoothing, profile, kin,
-                         observer)
+                         observer, controller)
 
     return jax.vmap(one)(leaves)
 
@@ -481,6 +483,7 @@ class _Spec:
     initial_azimuth: Any
     checkpoint: Any
     chunk: int
+    controller: Any = None  # a Controller shared by every case (its leaves as NumPy arrays or PRNG keys)
 
 
 class _Runner:
@@ -521,7 +524,7 @@ class _Runner:
             leaves = {n: np.concatenate([v, np.repeat(v[-1:], pad, axis=0)]) for n, v in leaves.items()}
         lv = {n: self.put(jnp.asarray(v, dtype=self.dtype)) for n, v in leaves.items()}
         res = _chunk(lv, self.forces, self.start, self.grid, self.N, self.dtype, self.ckpt, self.smoothing,
-                     self.spec.clearance_profile, self.spec.kinematics, self.observer)
+                     self.spec.clearance_profile, self.spec.kinematics, self.observer, self.spec.controller)
         res = {n: np.asarray(v)[:k] for n, v in res.items()}
         return _finish(res, self.spec.rate_tol)
 
@@ -610,6 +613,21 @@ def _describe_pytree(x):
     return h.hexdigest()
 
 
+def _is_key(a) -> bool:
+    return isinstance(a, jax.Array) and jnp.issubdtype(a.dtype, jax.dtypes.prng_key)
+
+
+def _key_data(tree):
+    """`tree` with its PRNG keys as their raw data (for a fingerprint)."""
+    return jax.tree_util.tree_map(lambda a: jax.random.key_data(a) if _is_key(a) else a, tree)
+
+
+def _host_controller(controller):
+    """The controller with NumPy leaves (picklable for any worker's x64 setting); PRNG keys kept."""
+    return jax.tree_util.tree_map(lambda a: a if _is_key(a) or not isinstance(a, jax.Array) else np.asarray(a),
+                                  controller)
+
+
 def _code_version() -> dict:
     from . import __version__
 
@@ -644,6 +662,7 @@ def sweep(
     kinematics: KinematicsLike = "angles",
     initial_azimuth: ArrayLike = 0.0,
     rss_frame: RssFrame = "transported",
+    controller: Controller | None = None,
 ) -> Any:
     """Simulate many parameter sets and reduce each run to stability metrics.
 
@@ -699,6 +718,11 @@ def sweep(
       kinematics, the angle variables of its exact tangent), `bit_tilt` ψ, the
       contact and gauge forces and the residual. The metrics equal the same
       reductions of `simulate`'s trajectory for any of these options.
+    - `controller`: ``None`` (open loop) or a controller (`bpm_jax.PIDHold`,
+      `bpm_jax.RecedingHorizon`) that closes every case's loop, as for `simulate`:
+      the same controller (gains, sensor, model) for every case, the cases' `Params`
+      the simulated truth; the metrics are the closed loop's. To sweep gains, vmap
+      `simulate` over controllers (its leaves batch like any pytree).
     - `blowup`: bit tilt |ψ| in radians counted as blow-up (default 1).
     - `rate_tol`: |growth rate| below which an oscillation counts as bounded.
 
@@ -747,6 +771,8 @@ def sweep(
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
             raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
     kin.prepare(rss, initial_inclination, initial_bit_inclination, initial_azimuth, dtype)  # validates
+    if controller is not None:
+        check_controller(controller, g.steps_per_unit)
     forces = np.asarray(per_step_forces(rss, N, g.h, dtype))
     if cluster is not None and store is None:
         raise ValueError("a cluster sweep needs store=PATH (a folder every worker can write to)")
@@ -761,6 +787,8 @@ def sweep(
         kinematics=repr(kin), initial=_describe_pytree((initial_inclination, initial_bit_inclination, initial_azimuth)),
         chunk_size=chunk,
     )
+    if controller is not None:  # (absent otherwise: open-loop fingerprints are unchanged)
+        description["controller"] = _describe_pytree(_key_data(controller))
     from ._store import fingerprint
 
     token = fingerprint(description)
@@ -769,7 +797,8 @@ def sweep(
     spec = _Spec(token, bool(jax.config.read("jax_enable_x64")), tuple(segments), dtype.name, host(rss), float(length),
                  int(steps_per_unit), int(ncp_sweeps), int(ncp_polish), gauge, w, float(blowup), float(rate_tol),
                  host(contact_smoothing), host(clearance_profile), kin, host(initial_inclination),
-                 host(initial_bit_inclination), host(initial_azimuth), checkpoint, chunk)
+                 host(initial_bit_inclination), host(initial_azimuth), checkpoint, chunk,
+                 None if controller is None else _host_controller(controller))
     one = cases.block(0, 1)
     layout = dict(leaves={k: list(v.shape[1:]) for k, v in one.items()},
                   metrics={k: [2] if k in _PLANES else [m] if k in _PER_STAB_METRICS else [] for k in METRICS})

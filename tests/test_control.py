@@ -150,19 +150,90 @@ def _fit_rate(xi, x, lo, hi, window=5.0):
     return np.polyfit(edges[:-1], np.log(amp), 1)[0]
 
 
+@pytest.fixture(scope="module")
+def fine_rates():
+    """The decay and growth cases' envelope rates at twice the grid density (one vmapped run)."""
+    spu = 2 * SPU
+    names = ("decay", "growth")
+    p = _stack([CASES[n][0] for n in names])
+    c = _stack([bpm.PIDHold(kp=CASES[n][1].kp, sensor=bpm.Sensor(offset=OFFSET)) for n in names])
+    tr = jax.vmap(lambda p, c: bpm.simulate(p, jnp.zeros(2), LENGTH, spu, controller=c, initial_inclination=0.0,
+                                            initial_bit_inclination=1e-3))(p, c)
+    return {n: _fit_rate(np.asarray(tr.xi[k]), np.asarray(tr.hole_direction[k])[:, 0], 25.0, 50.0)
+            for k, n in enumerate(names)}
+
+
 @pytest.mark.parametrize("name", ["decay", "growth"])
-def test_closed_loop_roots_match_simulated_rates(runs, name):
+def test_closed_loop_roots_match_simulated_rates(runs, fine_rates, name):
     p, c, *_ = CASES[name]
     no_noise = bpm.PIDHold(kp=c.kp, sensor=bpm.Sensor(offset=OFFSET))
     root = bpm.closed_loop_roots(p, no_noise)[0]
     tr = runs[name]
     rate = _fit_rate(np.asarray(tr.xi), np.asarray(tr.hole_direction)[:, 0], 25.0, 50.0)
     assert np.max(np.abs(tr.hole_direction)) < 0.05  # small: the linear regime
-    # the rollout samples the sensor and holds the force over each step (h = 0.05), O(h)
-    # off the continuous-time limit of the theory (a hold is about h/2 of extra delay,
-    # which moves the growth case's root by +0.023): hence the loose tolerance
-    assert abs(rate - root.real) < 0.02, (rate, root)
+    # the rollout samples the sensor and holds the force over each step, O(h) off the
+    # continuous-time limit of the theory (h = 0.05: the growth case's rate is 0.048
+    # against the root's 0.032); the Richardson extrapolation of h and h/2 removes
+    # that term: measured within 3.5 % (decay) and 4.0 % (growth) of the root
+    extrapolated = 2 * fine_rates[name] - rate
+    assert abs(extrapolated - root.real) < 0.06 * abs(root.real), (extrapolated, rate, fine_rates[name], root)
+    assert abs(extrapolated - root.real) < abs(rate - root.real)  # the extrapolation converges toward it
     assert (rate > 0) == (root.real > 0)
+
+
+def test_closed_loop_onset_lies_between_the_simulated_decay_and_growth(runs):
+    """`closed_loop_critical_eta_pi` against independent checks: the simulated loop
+    decays at ηΠ = 0.2 and grows at 0.13 (the runs above), so ηΠ* lies between; and
+    at (ηΠ*, iω*) the characteristic matrix itself (a direct evaluation, not the
+    generator the onset scans) is singular."""
+    kp = CASES["decay"][1].kp
+    assert CASES["growth"][1].kp == kp
+    c = bpm.PIDHold(kp=kp, sensor=bpm.Sensor(offset=OFFSET))
+    on = bpm.closed_loop_critical_eta_pi(params(), c)
+    assert bool(on.has_onset)
+    eta, omega = float(on.eta_pi), float(on.omega)
+    assert 0.13 < eta < 0.2, eta  # measured 0.1399
+    assert _fit_rate(np.asarray(runs["growth"].xi), np.asarray(runs["growth"].hole_direction)[:, 0], 25, 50) > 0
+    assert _fit_rate(np.asarray(runs["decay"].xi), np.asarray(runs["decay"].hole_direction)[:, 0], 25, 50) < 0
+    sv = np.linalg.svd(np.asarray(bpm.closed_loop_matrix(params(eta_pi=eta), c, 1j * omega)), compute_uv=False)
+    assert sv[-1] < 1e-8 * sv[0], sv
+    # and off the onset it is not: ηΠ* ± 5 % moves the root off the imaginary axis
+    for e in (0.95 * eta, 1.05 * eta):
+        sv = np.linalg.svd(np.asarray(bpm.closed_loop_matrix(params(eta_pi=e), c, 1j * omega)), compute_uv=False)
+        assert sv[-1] > 1e-4 * sv[0]
+
+
+def test_survey_stations_hold_the_command(survey_run):
+    """A controller called only at stations: its force is the PI law of each station's
+    measurement, held to the next station; the same schedule built by hand and run
+    open loop gives the same trajectory."""
+    p, c, tr, i0 = survey_run
+    n = int(SURVEY * SPU)
+    f = np.asarray(tr.rss_force)
+    hole = np.asarray(tr.hole_direction)
+    stations = np.arange(0, N, n)
+    # the command of each station from the recorded hole, D steps behind it
+    meas = np.stack([hole[j - D] if j >= D else np.asarray([i0, 0.0]) for j in stations])
+    e = meas - np.asarray(c.target)
+    z = np.cumsum(e, axis=0) * SURVEY
+    cmd = -(0.2 * e + 0.05 * z)
+    schedule = bpm.rss_piecewise(stations[1:] / SPU, cmd)
+    forces = np.asarray(bpm.per_step_forces(schedule, N, 1 / SPU, jnp.float64))
+    np.testing.assert_allclose(f[:N], forces, rtol=1e-12, atol=1e-15)
+    assert np.ptp(cmd[:, 0]) > 1e-3  # the commands change from station to station
+    open_loop = bpm.simulate(p, forces, LENGTH, SPU, initial_inclination=i0, initial_bit_inclination=i0)
+    np.testing.assert_allclose(hole, np.asarray(open_loop.hole_direction), rtol=1e-12, atol=1e-14)
+
+
+SURVEY = 1.5  # 30 steps between stations
+
+
+@pytest.fixture(scope="module")
+def survey_run():
+    p, _, _, i0, _ = CASES["held"]
+    c = bpm.PIDHold(target=(0.5, 0.0), kp=0.2, ki=0.05, sensor=bpm.Sensor(offset=OFFSET, survey_interval=SURVEY))
+    return p, c, bpm.simulate(p, ZERO, LENGTH, SPU, controller=c, initial_inclination=i0,
+                              initial_bit_inclination=i0), i0
 
 
 def test_closed_loop_matrix_is_the_open_loop_one_without_gains():
@@ -188,3 +259,82 @@ def test_closed_loop_analysis_refuses_what_it_cannot_model():
         bpm.closed_loop_abscissa(params(), bpm.PIDHold(sensor=bpm.Sensor(offset=0.5, survey_interval=1.0)))
     with pytest.raises(ValueError, match="kd"):
         bpm.closed_loop_abscissa(params(), bpm.PIDHold(kd=0.1))
+
+
+# every wall with both kinematics: a P hold on each, the measurement read back from
+# the recorded hole as in test_sensor_reads_the_hole_direction_d_behind (short runs).
+# The exact kinematics in its transported frame, where the recorded rss_force is the
+# command itself (with rss_frame="high_side" the record is the force in the
+# transported frame, not the high-side command)
+def _walled(**kw):
+    base = dict(segments=(1.0, 1.0), rss_position=1 / 6, eta_pi=0.5, epsilon=0.1, walk=0.1, flip=0.0, weight=0.05,
+                clearance=0.004)
+    return bpm.Params(**{**base, **kw})
+
+
+WASHOUT = bpm.ClearanceProfile.washout(0.004, 1.0, 3.0, 0.004, spacing=0.05, length=6.0)
+WALLS = {
+    "angles-circle": (_walled(), dict()),
+    "angles-ellipse-smoothed": (_walled(clearance_minor=0.002, clearance_angle=0.4), dict(contact_smoothing=1e-3)),
+    "exact-circle": (_walled(), dict(kinematics="exact")),
+    "exact-ellipse": (_walled(clearance_minor=0.002, clearance_angle=0.4), dict(kinematics="exact")),
+    "exact-profile-smoothed": (_walled(), dict(kinematics="exact", clearance_profile=WASHOUT, contact_smoothing=1e-3)),
+    "angles-profile-tilt": (_walled(tilt_limit=0.01), dict(clearance_profile=WASHOUT)),
+}
+
+
+@pytest.mark.parametrize("name", list(WALLS))
+def test_a_controller_works_with_every_wall_and_kinematics(name):
+    p, kw = WALLS[name]
+    kp, target = 0.3, np.asarray([0.52, 0.02])
+    c = bpm.PIDHold(target=target, kp=kp, sensor=bpm.Sensor(offset=OFFSET))
+    tr = bpm.simulate(p, ZERO[:100], 5.0, SPU, controller=c, initial_inclination=0.5, **kw)
+    f, hole = np.asarray(tr.rss_force), np.asarray(tr.hole_direction)
+    meas = target - f / kp
+    np.testing.assert_allclose(meas[D:], hole[:-D], rtol=0, atol=1e-13)
+    np.testing.assert_allclose(meas[:D], np.broadcast_to([0.5, 0.0], (D, 2)), rtol=0, atol=1e-13)
+    assert np.max(np.abs(np.asarray(tr.contact_force))) > 1e-3  # the stabilizer is on its wall
+    assert np.max(np.asarray(tr.ncp_residual)) < 1e-8
+    assert np.ptp(f[:, 0]) > 1e-3 and np.ptp(f[:, 1]) > 1e-3  # it acts in both planes
+
+
+# the other front ends: sweep and plan_rss close the loop through the same rollout
+def test_sweep_with_a_controller_equals_simulate_reductions():
+    from test_sweep import _assert_reductions
+
+    p = _walled()
+    c = bpm.PIDHold(target=(0.52, 0.02), kp=0.3, ki=0.1, sensor=bpm.Sensor(offset=OFFSET))
+    L, w, etas = 5.0, 1.0, [0.4, 0.6]
+    r = bpm.sweep(p, ZERO[:100], L, SPU, grid={"eta_pi": etas}, window=w, controller=c, initial_inclination=0.5)
+    open_loop = bpm.sweep(p, ZERO[:100], L, SPU, grid={"eta_pi": etas}, window=w, initial_inclination=0.5)
+    for i, e in enumerate(etas):
+        tr = bpm.simulate(p.replace(eta_pi=e), ZERO[:100], L, SPU, controller=c, initial_inclination=0.5)
+        _assert_reductions(r, i, tr, L, SPU, w)
+    # the loop acts: its final directions are not the open loop's
+    assert np.max(np.abs(r.final_direction - open_loop.final_direction)) > 1e-3
+
+
+def test_plan_rss_plans_the_feed_forward_through_the_loop():
+    # a P hold on the benchmark: with zero gains the loop is the open loop, so the plan is
+    # open-loop plan_rss's; with gains it is the feed-forward that, through the loop,
+    # reaches the target direction, and its trajectory is simulate's closed-loop run
+    p = params(eta_pi=0.5, weight=2.45e-3)
+    L, target = 10.0, bpm.SteeringTarget(final_direction=(0.03, -0.01))
+    plan = lambda c: bpm.plan_rss(p, target, L, SPU, intervals=2, controller=c)
+    zero = plan(bpm.PIDHold(kp=0.0, sensor=bpm.Sensor(offset=OFFSET)))
+    ref = bpm.plan_rss(p, target, L, SPU, intervals=2)
+    np.testing.assert_allclose(np.asarray(zero.schedule.forces), np.asarray(ref.schedule.forces), rtol=1e-9,
+                               atol=1e-13)
+    c = bpm.PIDHold(kp=0.2, sensor=bpm.Sensor(offset=OFFSET))
+    res = plan(c)
+    assert res.converged and res.loss < 1e-16
+    np.testing.assert_allclose(np.asarray(res.trajectory.hole_direction[-1]), [0.03, -0.01], atol=1e-8)
+    tr = bpm.simulate(p, res.schedule, L, SPU, controller=c)
+    np.testing.assert_allclose(np.asarray(tr.hole_direction), np.asarray(res.trajectory.hole_direction), rtol=0,
+                               atol=1e-15)
+    # the applied force is the feed-forward plus the P command on the delayed hole
+    ff = np.asarray(bpm.per_step_forces(res.schedule, int(L * SPU), 1 / SPU, jnp.float64))
+    hole = np.asarray(tr.hole_direction)
+    meas = np.concatenate([np.zeros((D, 2)), hole[:-D - 1]])
+    np.testing.assert_allclose(np.asarray(tr.rss_force)[:-1], ff - 0.2 * meas, rtol=0, atol=1e-14)
+    assert np.max(np.abs(np.asarray(res.schedule.forces) - np.asarray(ref.schedule.forces))) > 1e-4
