@@ -357,10 +357,10 @@ class TrackingError(NamedTuple):
     NaN or inf where a run diverged.
     """
 
-    rms: jax.Array
-    initial: jax.Array
-    final: jax.Array
-    final_rms: jax.Array
+    rms: Any  # jax.Array from tracking_error, NumPy in a MonteCarloResult
+    initial: Any
+    final: Any
+    final_rms: Any
 
 
 def _window_steps(window, length, steps_per_unit):
