@@ -79,6 +79,13 @@ from ._observers import Observer as Observer
 from ._observers import SaveAll as SaveAll
 from ._observers import StabilityMetrics as StabilityMetrics
 from ._params import Params as Params
+from ._periodic import PeriodicBranch as PeriodicBranch
+from ._periodic import PeriodicOrbit as PeriodicOrbit
+from ._periodic import orbit_trajectory as orbit_trajectory
+from ._periodic import period_map as period_map
+from ._periodic import periodic_branch as periodic_branch
+from ._periodic import periodic_orbit as periodic_orbit
+from ._periodic import settled_state as settled_state
 from ._profile import ClearanceProfile as ClearanceProfile
 from ._profile import stabilizer_clearances as stabilizer_clearances
 from ._rollout import DEFAULT_STEPS_PER_UNIT as DEFAULT_STEPS_PER_UNIT

@@ -4,6 +4,8 @@ An observer is a frozen, hashable dataclass (static under `jax.jit`) with three
 methods, called by the rollout around its kinematics' steps:
 
 - `init(ctx)`: the accumulator carried through the scan (a pytree);
+- `see_state(carry, state, ctx)` (optional): the carry after seeing the kinematics'
+  state at the start of each step (default: unchanged);
 - `update(carry, output, index, ctx)`: after the step from grid point `index`
   (an unbatched int32, the ring buffer's step index) produced `output` (that
   step's `StepOutput`/`ExactStepOutput`, describing ξ_index): the new carry and what
@@ -52,6 +54,11 @@ class Observer:
 
     def init(self, ctx: Context) -> Any:
         return ()
+
+    def see_state(self, carry, state, ctx: Context) -> Any:
+        """The carry after seeing the kinematics' `state` at the start of a step
+        (before `update`); the default ignores it (`bpm_jax._periodic` reads it)."""
+        return carry
 
     def update(self, carry, output, index, ctx: Context):
         raise NotImplementedError  # pragma: no cover - interface

@@ -267,12 +267,15 @@ _SAVE_ALL = SaveAll()
 
 @functools.partial(jax.jit, static_argnums=(3, 4, 5, 6, 9, 10))
 def _simulate(params, rss, start, grid, N, dtype, chunk=None, smoothing=None, profile=None, kin: Kinematics = _ANGLES,
-              observer: Observer = _SAVE_ALL, controller: Controller | None = None):
+              observer: Observer = _SAVE_ALL, controller: Controller | None = None, initial=None):
     """The one rollout: `kin`'s state and step scanned over the per-step forces, the
     walls and contact solve of `_model` inside every step, and `observer` recording
     (the trajectory by default, `bpm_jax._observers`). A `controller` (a traced
     pytree; ``None`` is open loop) sets each step's force from the delayed hole
-    directions (`bpm_jax._control`)."""
+    directions (`bpm_jax._control`). `initial` (traced, open loop only): ``None``
+    (the straight hole of `start`) or ``(state, observer_carry)``, a kinematics state
+    to start from and the observer's accumulator to start with (``None``: its
+    `init`), e.g. the shooting of `bpm_jax._periodic`."""
     remat = chunk is not None  # a checkpointed rollout stores only each step's inputs
     forces = per_step_forces(rss, N, grid.h, dtype)
     ctx = Context(grid, N, dtype, kin, start)
@@ -281,13 +284,19 @@ def _simulate(params, rss, start, grid, N, dtype, chunk=None, smoothing=None, pr
     # the loop's carry (`bpm_jax._control`): empty in open loop, so that program is unchanged
     loop = loop_init(controller, grid, dtype, _as_direction(start[0], dtype)) if closed else ()
     deps = (params, rss, start, _floating_leaves(controller)) if closed else (params, rss, start)
-    carry = _depend_on((kin.init(params, grid, start, dtype), observer.init(ctx), loop), deps)
+    state0, acc0 = (None, None) if initial is None else initial
+    if state0 is None:
+        state0 = kin.init(params, grid, start, dtype)
+    if acc0 is None:
+        acc0 = observer.init(ctx)
+    carry = _depend_on((state0, acc0, loop), deps + (() if initial is None else (initial,)))
 
     def force(lp, f_ff, index):
         return loop_force(controller, grid, lp, f_ff, index, dtype) if closed else (f_ff, lp)
 
     def body(c, f_ff):
         st, acc, lp = c
+        acc = observer.see_state(acc, st, ctx)
         f, lp = force(lp, f_ff, st.index)
         st2, out = kin.step(params, model, st, f, remat)
         if closed:
