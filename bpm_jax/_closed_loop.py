@@ -336,9 +336,20 @@ def closed_loop_roots(params: Params, controller: PIDHold, contact: Contact = "i
 def _newton(params, controller, starts, contact, inclination, tangent, segs, iterations):
     f = lambda s: jnp.linalg.det(_matrix_jit(params, controller, s, contact, inclination, tangent, segs))
     df = jax.grad(f, holomorphic=True)
+    d2f = jax.grad(df, holomorphic=True)
+
+    def update(_, s):
+        # Schröder's step (Newton on f/f'), quadratic at roots of any multiplicity: with
+        # walk and flip zero both planes have the same roots, so every root of det Δ_cl is
+        # double, where plain Newton converges only linearly and whether 30 steps reach
+        # the acceptance test depended on rounding (a real root was lost that way)
+        v, d1, d2 = f(s), df(s), d2f(s)
+        den = d1 * d1 - v * d2
+        ok = jnp.isfinite(den) & (den != 0)
+        return jnp.where(ok, s - v * d1 / jnp.where(ok, den, 1.0), s)
 
     def one(s0):
-        s = jax.lax.fori_loop(0, iterations, lambda _, s: s - f(s) / df(s), s0)
+        s = jax.lax.fori_loop(0, iterations, update, s0)
         sv = jnp.linalg.svd(_matrix_jit(params, controller, s, contact, inclination, tangent, segs),
                             compute_uv=False)
         return s, jnp.isfinite(s) & (sv[-1] <= 1e-9 * sv[0]) & (jnp.abs(s - s0) < 0.5 * (1 + jnp.abs(s0)))

@@ -338,3 +338,16 @@ def test_plan_rss_plans_the_feed_forward_through_the_loop():
     meas = np.concatenate([np.zeros((D, 2)), hole[:-D - 1]])
     np.testing.assert_allclose(np.asarray(tr.rss_force)[:-1], ff - 0.2 * meas, rtol=0, atol=1e-14)
     assert np.max(np.abs(np.asarray(res.schedule.forces) - np.asarray(ref.schedule.forces))) > 1e-4
+
+
+def test_roots_are_found_at_double_roots():
+    # walk and flip zero: both planes have the same roots, so each root of det Δ_cl is
+    # double (two singular values vanish there); every one is found and the first is
+    # the rightmost that the abscissa's separate Newton polish resolves
+    p, c = params(eta_pi=0.2), bpm.PIDHold(kp=0.05, sensor=bpm.Sensor(offset=OFFSET))
+    roots = bpm.closed_loop_roots(p, c)
+    assert len(roots) == 6
+    for r in roots:
+        sv = np.linalg.svd(np.asarray(bpm.closed_loop_matrix(p, c, r)), compute_uv=False)
+        assert sv[-2] < 1e-8 * sv[0], (r, sv[-3:])
+    np.testing.assert_allclose(roots[0].real, float(bpm.closed_loop_abscissa(p, c)), rtol=0, atol=1e-9)
