@@ -12,7 +12,9 @@
   metrics CSV and, for an (ηΠ, clearance) grid, the stability map.
 - ``bpm-jax stability scenario.toml [--out DIR] [--contact C]``: onset curves
   ηΠ*(walk) and ηΠ*(flip) (or the scenario's ``[stability]`` curves); writes
-  ``onset_curves.csv`` and ``onset_curves.png``.
+  ``onset_curves.csv`` and ``onset_curves.png``. A scenario with a ``[controller]``
+  (which ``run`` and ``sweep`` close the loop with) is refused: the curves are the
+  open loop's (`bpm_jax.closed_loop_critical_eta_pi` is the loop's onset).
 - ``bpm-jax limit-cycle scenario.toml [--out DIR] [--simulations N]``: the bifurcation
   diagram of the saturated spirals of the scenario's BHA and tilt limit: the branch born
   at the onset (`bpm_jax.spiral_branch`, ηΠ from 0.3 to 0.99 ηΠ*) with its stability,
@@ -298,6 +300,10 @@ def _stability(sc, out: Path, contact=None) -> list[Path]:
     from ._stability import onset_curve
     opts = dict(sc.stability)
     contact = contact or opts["contact"]
+    if sc.options.get("controller") is not None:
+        raise SystemExit("bpm-jax stability: the scenario has a [controller]; these onset curves are the open "
+                         "loop's and are not the loop's stability: remove [controller] for the open-loop curves, "
+                         "or use bpm_jax.closed_loop_critical_eta_pi / closed_loop_abscissa for the closed loop's")
     if "contact_smoothing" in sc.options:
         print("note: the onsets linearise the exact (Signorini) contact law; contact_smoothing applies to run "
               "and sweep")
@@ -355,6 +361,9 @@ def _limit_cycle(sc, out: Path, simulations: int = 5) -> list[Path]:
         print("note: the rotating wave is computed in the angle variables with the scenario's fixed clearances")
     if np.any(np.asarray(getattr(sc.rss, "forces", sc.rss)) != 0):
         print("note: a rotating wave has no RSS force; the scenario's [rss] is not used here")
+    if sc.options.get("controller") is not None:
+        print("note: the spiral branch and the simulations here are the open loop's; the scenario's [controller] "
+              "is not used (run and sweep close the loop)")
     try:
         br = spiral_branch(sc.params)
     except ValueError as err:

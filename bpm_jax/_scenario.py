@@ -61,6 +61,28 @@ grid (``[sweep]``)::
     force = [0.02, 0.0]           # steady only (or force_kn); default: [rss]'s last force
     eta_pi_range = [0.02, 2.0]    # the ηΠ scan of each onset, and its size n
     n = 40
+    [controller]                  # optional closed loop for run and sweep: a PIDHold
+    kind = "pid_hold"             # the only kind (RecedingHorizon: from Python only)
+    target_inclination_deg = 32.0 # held true inclination and azimuth (default: the
+    target_azimuth_deg = 50.0     # start direction); or target = [inc, arc] [rad]
+    kp = 0.2                      # gains, scaled (F* per rad, per rad·ℓ1, per rad/ℓ1),
+    ki = 0.05                     # ≥ 0, scalar or per plane; physical: kp_kn_per_deg,
+    kd = 0.0                      # ki_kn_per_deg_m, kd_kn_m_per_deg
+    sensor_offset = 0.5           # required: behind the bit, whole steps (or _m)
+    survey_interval = 1.0         # optional station spacing (or _m; default every step)
+    noise_deg = 0.05              # optional measurement noise σ (or noise [rad]) with
+    seed = 0                      # an integer seed (jax.random.key(seed))
+    max_force = 0.05              # optional actuator limits, scaled (or max_force_kn;
+    max_rate = 0.1                # default rss_limit_kn), and F* per ℓ1 (or
+                                  # max_rate_kn_per_m)
+
+**Controller angles.** The controller measures the hole direction in the model's angle
+variables (plane 2 inclination Θ2, plane 3 azimuthal arc Θ3, radians, about the
+reference azimuth ``[run] azimuth_deg``), so a target given as a true inclination I and
+azimuth A is the direction whose tangent `direction_to_tangent` (the map the survey and
+well path use) gives I and A: with ``δ = A − azimuth_deg``, ``Θ2 = atan2(sin I cos δ,
+cos I)`` and ``Θ3 = sin I sin δ / √((sin I cos δ)² + cos² I)`` (for small δ, Θ2 ≈ I and
+Θ3 ≈ δ sin I, the arc). A held hole then surveys at (I, A) in either kinematics.
 
 **Units.** Plain numbers of physical keys are in the unit the key names (``_m``: m,
 ``_kn``: kN, ``_deg``: degrees; ``[physical]``: `from_physical`'s SI units). Any of them
@@ -113,7 +135,15 @@ _SWEEP_OPTS = ("window", "chunk_size", "length")
 _STABILITY_CURVES = ("walk_deg", "flip_deg", "walk", "flip", "epsilon", "rss_position", "weight", "clearance",
                      "tilt_limit")
 _STABILITY = ("contact", "force", "force_kn", "eta_pi_range", "n") + _STABILITY_CURVES
-_TOP = ("title", "params", "physical", "rss", "run", "output", "sweep", "stability", "profile")
+_CONTROLLER = ("kind", "target", "target_inclination_deg", "target_azimuth_deg", "kp", "ki", "kd",
+               "kp_kn_per_deg", "ki_kn_per_deg_m", "kd_kn_m_per_deg", "sensor_offset", "sensor_offset_m",
+               "survey_interval", "survey_interval_m", "noise", "noise_deg", "seed", "max_force", "max_force_kn",
+               "max_rate", "max_rate_kn_per_m")
+#: ``[controller]`` keys in compound field units (kN/°, kN/(°·m), kN·m/°, kN/m) that the
+#: unit machinery has no dimension for: plain numbers only.
+_CONTROLLER_FIELD_GAINS = {"kp_kn_per_deg": "kN/°", "ki_kn_per_deg_m": "kN/(°·m)", "kd_kn_m_per_deg": "kN·m/°",
+                           "max_rate_kn_per_m": "kN/m"}
+_TOP = ("title", "params", "physical", "rss", "run", "output", "sweep", "stability", "profile", "controller")
 
 
 class ScenarioError(ValueError):
@@ -142,7 +172,8 @@ class Scenario:
     notes: list = field(default_factory=list)
     #: `simulate`'s keywords beyond the start direction, shared by ``run`` and
     #: ``sweep`` (kinematics, rss_frame, contact_smoothing, clearance_profile,
-    #: ncp_sweeps, ncp_polish, initial_bit_inclination, initial_azimuth).
+    #: ncp_sweeps, ncp_polish, initial_bit_inclination, initial_azimuth, and the
+    #: ``[controller]`` table's `PIDHold` as ``controller``).
     options: dict = field(default_factory=dict)
     #: ``[output] units``: ``"si"`` or ``"us"`` for ``run``'s physical columns and figures
     #: (``None``: SI, the default names).
@@ -408,6 +439,10 @@ def load_scenario(path) -> Scenario:
     stab = _stability(_table(doc, "stability", _STABILITY), params, rss, scales)
     options = _run_options(run, params, scales, ell, azi, max(length, opts.get("length", length)),
                            _table(doc, "profile", _PROFILE))
+    ctrl_t = _table(doc, "controller", _CONTROLLER)
+    if "controller" in doc:
+        options["controller"] = _controller(ctrl_t, scales, rss_limit, int(spu), inc, azi, snap,
+                                            options.get("kinematics", "angles"), notes)
     return Scenario(title, params, rss, float(length), int(spu), float(inc), azi, scales, rss_limit, out_dir,
                     interval, grid, opts, stab, f32, notes, options, out_units)
 
@@ -415,7 +450,7 @@ def load_scenario(path) -> Scenario:
 # -- physical values with units ("25 klbf") and BHA decks --------------------------------
 #: The tables whose physical keys may carry units: plain numbers are in the unit the key
 #: names (``_m``: m, ``_kn``: kN, ``_deg``: °; ``[physical]``: `from_physical`'s units).
-_UNIT_TABLES = ("physical", "rss", "run", "profile", "output", "stability")
+_UNIT_TABLES = ("physical", "rss", "run", "profile", "output", "stability", "controller")
 _DECK_GIVES = ("segment_lengths", "stabilizer_positions", "rss_pad_distance", "flexural_stiffness",
                "distributed_weight", "clearance", "gauge_length", "gauge_clearance")
 
@@ -426,6 +461,8 @@ def _key_unit(table, key):
 
     if table == "physical":
         return "m" if key == "hole_diameter" else _PHYSICAL_UNITS.get(key)
+    if table == "controller" and key in _CONTROLLER_FIELD_GAINS:
+        return None  # compound units: plain numbers only (`_controller` says so)
     for suffix, unit in (("_m", "m"), ("_kn", "kN"), ("_deg", "°")):
         if key.endswith(suffix):
             return unit
@@ -512,7 +549,7 @@ def _deck_setup(phys, kw, path):
 
 
 _ALLOWED = {"physical": _PHYSICAL, "rss": _RSS, "run": _RUN, "profile": _PROFILE, "output": _OUTPUT,
-            "stability": _STABILITY}
+            "stability": _STABILITY, "controller": _CONTROLLER}
 
 
 def _choice(v, key, allowed):
@@ -667,6 +704,168 @@ def _stability(t, params, rss, scales):
         raise ScenarioError(f"[stability] n: expected an integer ≥ 2, got {n!r}")
     return dict(curves=curves, contact=contact, force=tuple(float(f) for f in force),
                 eta_pi_range=(float(rng[0]), float(rng[1])), n=n)
+
+
+def target_direction(inclination_deg, azimuth_deg, reference_azimuth_deg):
+    """The model direction (Θ2, Θ3) [rad] of the true inclination and azimuth [°] about
+    the reference azimuth of plane 2: the inverse of `direction_to_tangent` (module
+    docstring, *Controller angles*), in NumPy."""
+    inc = math.radians(inclination_deg)
+    d = math.radians(azimuth_deg - reference_azimuth_deg)
+    a, b, c = math.sin(inc) * math.cos(d), math.sin(inc) * math.sin(d), math.cos(inc)
+    return math.atan2(a, c), b / math.hypot(a, c)
+
+
+def _controller(t, scales, rss_limit, spu, inc, azi, snap, kinematics, notes):
+    """The ``[controller]`` table as a `PIDHold` (module docstring), every value checked
+    here (and the sensor against the grid by `check_controller`) before anything runs."""
+    import jax
+
+    from ._control import Actuator, PIDHold, Sensor, check_controller
+
+    K = "[controller]"
+    kind = t.get("kind")
+    if kind is None:
+        raise ScenarioError(f'{K} kind: missing; give kind = "pid_hold"')
+    if kind != "pid_hold":
+        raise ScenarioError(f'{K} kind: expected "pid_hold" (the only controller a scenario file describes; '
+                            f'RecedingHorizon is available from Python only), got {kind!r}')
+    force = None if scales is None else float(scales.force)  # F* [N]
+    ell = None if scales is None else float(scales.length)  # ℓ1 [m]
+    per_deg = 180.0 / math.pi  # a value per degree is this many per radian
+
+    def physical(key, scaled_key):
+        if scales is None:
+            raise ScenarioError(f"{K} {key}: field units need a [physical] scenario (use {scaled_key})")
+        v = t[key]
+        if isinstance(v, str) and key in _CONTROLLER_FIELD_GAINS:
+            raise ScenarioError(f"{K} {key}: a plain number in {_CONTROLLER_FIELD_GAINS[key]} (unit strings are "
+                                f"not supported for this compound unit), got {v!r}")
+
+    def one_of(*keys):
+        given = [k for k in keys if k in t]
+        if len(given) > 1:
+            raise ScenarioError(f"{K}: give {' or '.join(keys)}, not both")
+        return given[0] if given else None
+
+    def pair(key, v, nonneg=True):
+        x = _numbers(v, f"{K} {key}")
+        if x.shape not in ((), (2,)):
+            raise ScenarioError(f"{K} {key}: expected a number or a (plane 2, plane 3) pair, got shape {x.shape}")
+        if nonneg and np.any(x < 0):
+            raise ScenarioError(f"{K} {key}: must be ≥ 0 (positive gains are negative feedback: a positive "
+                                f"plane-2 force builds), got {x.tolist()}")
+        return float(x) if x.ndim == 0 else tuple(float(e) for e in x)
+
+    def scaled(x, factor):
+        return x * factor if isinstance(x, float) else tuple(e * factor for e in x)
+
+    # the target direction
+    if "target" in t:
+        if "target_inclination_deg" in t or "target_azimuth_deg" in t:
+            raise ScenarioError(f"{K}: give target [rad] or target_inclination_deg/target_azimuth_deg, not both")
+        tv = _numbers(t["target"], f"{K} target")
+        if tv.shape != (2,):
+            raise ScenarioError(f"{K} target: expected [inclination, azimuthal arc] in radians, got shape {tv.shape}")
+        target = (float(tv[0]), float(tv[1]))
+    else:
+        ti = (_number(t["target_inclination_deg"], f"{K} target_inclination_deg") if "target_inclination_deg" in t
+              else math.degrees(inc))
+        if not 0.0 <= ti <= 180.0:
+            raise ScenarioError(f"{K} target_inclination_deg: expected 0 to 180°, got {ti!r}")
+        ta = _number(t["target_azimuth_deg"], f"{K} target_azimuth_deg") if "target_azimuth_deg" in t else azi
+        target = target_direction(ti, ta, azi)
+        if kinematics == "angles" and abs(target[1]) > 0.2:
+            notes.append(f"[controller] target: an azimuthal arc of {target[1]:.3g} rad about [run] azimuth_deg; "
+                         "the angle kinematics are a small-arc model: set azimuth_deg near the target azimuth or "
+                         'kinematics = "exact"')
+
+    # gains: scaled (F* per rad, per rad·ℓ1, per rad/ℓ1) or field units
+    gains = {}
+    for g, field_key, factor in (("kp", "kp_kn_per_deg", lambda: per_deg * 1e3 / force),
+                                 ("ki", "ki_kn_per_deg_m", lambda: per_deg * 1e3 / force * ell),
+                                 ("kd", "kd_kn_m_per_deg", lambda: per_deg * 1e3 / force / ell)):
+        key = one_of(g, field_key)
+        if key == g:
+            gains[g] = pair(g, t[g])
+        elif key is not None:
+            physical(key, g)
+            gains[g] = scaled(pair(key, t[key]), factor())
+        else:
+            gains[g] = 0.0
+    if all(np.all(np.asarray(v) == 0) for v in gains.values()):
+        notes.append("[controller]: kp = ki = kd = 0, so the loop commands no force (only the actuator limits act)")
+
+    # the sensor: lengths scaled or in metres, a whole number of steps
+    def length(key_scaled, key_m, required=False):
+        key = one_of(key_scaled, key_m)
+        if key is None:
+            if required:
+                raise ScenarioError(f"{K} {key_scaled}: missing (the sensor's distance behind the bit, a whole "
+                                    f"number ≥ 1 of steps of 1/steps_per_unit; or {key_m} in metres)")
+            return None, None
+        if key == key_m:
+            physical(key, key_scaled)
+            v = _number(t[key], f"{K} {key}", positive=True) / ell
+        else:
+            v = _number(t[key], f"{K} {key}", positive=True)
+        if snap:
+            n = max(1, round(v * spu))
+            if abs(v * spu - n) > 1e-9 * max(1.0, v * spu):
+                notes.append(f"{K} {key} snapped to the grid: {n} steps ({n / spu:.6g} ℓ1"
+                             + (f", {n / spu * ell:.6g} m" if key == key_m else "") + f"; was {v * spu:.6g} steps)")
+                v = n / spu
+        return v, key
+
+    offset, offset_key = length("sensor_offset", "sensor_offset_m", required=True)
+    interval, interval_key = length("survey_interval", "survey_interval_m")
+    noise_key = one_of("noise", "noise_deg")
+    noise = 0.0
+    if noise_key is not None:
+        noise = pair(noise_key, t[noise_key])
+        if noise_key == "noise_deg":
+            noise = scaled(noise, math.pi / 180.0)
+    key = None
+    if "seed" in t:
+        seed = t["seed"]
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise ScenarioError(f"{K} seed: expected an integer ≥ 0 (the PRNG key jax.random.key(seed)), "
+                                f"got {seed!r}")
+        key = jax.random.key(seed)
+    elif np.any(np.asarray(noise) > 0):
+        raise ScenarioError(f"{K} seed: {noise_key} > 0 needs a seed (an integer: the noise is drawn from "
+                            "jax.random.key(seed), so a run is reproducible)")
+
+    # the actuator: scaled, or kN and kN per metre; the scenario's rss_limit_kn by default
+    fkey = one_of("max_force", "max_force_kn")
+    max_force = float("inf") if rss_limit is None else float(np.asarray(rss_limit))
+    if fkey == "max_force":
+        max_force = _number(t[fkey], f"{K} {fkey}", positive=True)
+    elif fkey is not None:
+        physical(fkey, "max_force")
+        max_force = _number(t[fkey], f"{K} {fkey}", positive=True) * 1e3 / force
+    if fkey is not None and rss_limit is not None and max_force > float(np.asarray(rss_limit)) * (1 + 1e-9):
+        raise ScenarioError(f"{K} {fkey}: exceeds the actuator limit [physical] rss_limit_kn "
+                            f"({float(np.asarray(rss_limit)) * force / 1e3:.6g} kN)")
+    rkey = one_of("max_rate", "max_rate_kn_per_m")
+    max_rate = float("inf")
+    if rkey == "max_rate":
+        max_rate = _number(t[rkey], f"{K} {rkey}", positive=True)
+    elif rkey is not None:
+        physical(rkey, "max_rate")
+        max_rate = _number(t[rkey], f"{K} {rkey}", positive=True) * 1e3 / force * ell
+
+    where = {"Sensor offset": offset_key, "Sensor survey_interval": interval_key, "Sensor noise": noise_key}
+    try:
+        ctrl = PIDHold(target=target, **gains,
+                       sensor=Sensor(offset=offset, survey_interval=interval, noise=noise, key=key),
+                       actuator=Actuator(max_force=max_force, max_rate=max_rate))
+        check_controller(ctrl, spu)
+    except ValueError as e:
+        name = next((k for prefix, k in where.items() if str(e).startswith(prefix) and k), None)
+        hint = " (or set [run] snap = true to round it to the grid)" if "whole number" in str(e) else ""
+        raise ScenarioError(f"{K} {name}: {e}{hint}" if name else f"{K}: {e}") from None
+    return ctrl
 
 
 def _snap(segments, spu):

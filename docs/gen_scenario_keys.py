@@ -36,6 +36,7 @@ WRITTEN = {
         "sweep": "the grid of `bpm-jax sweep`.",
         "stability": "the onset curves of `bpm-jax stability`.",
         "profile": "a clearance profile along depth (replaces the `[params]` clearances).",
+        "controller": "closed-loop steering for `run` and `sweep`: a `PIDHold` (refused by `stability`).",
     },
     "physical": {
         "epsilon": "ε = χ/η > 0, given instead of `chi`.",
@@ -62,7 +63,8 @@ WRITTEN = {
         "initial_inclination": "inclination of the straight hole before ξ = 0 [rad] (or `initial_inclination_deg`).",
         "initial_inclination_deg": "the same in degrees (default 0: vertical).",
         "azimuth_deg": "reference azimuth of plane 2 [°] for surveys; the exact kinematics' `initial_azimuth`.",
-        "snap": "`true` rounds the BHA lengths to the grid when they miss it, with a note (default `false`).",
+        "snap": "`true` rounds the BHA lengths (and `[controller]`'s sensor offset and survey interval) to the "
+                "grid when they miss it, with a note (default `false`).",
         "float32": "`true` runs in float32 (default `false`: float64).",
         "kinematics": "`\"angles\"` (default) or `\"exact\"`, as in `simulate`.",
         "rss_frame": "`\"transported\"` (default) or `\"high_side\"`; exact kinematics only.",
@@ -117,6 +119,33 @@ WRITTEN = {
         "walk_deg": "an onset curve against bit walk, values in degrees.",
         "flip_deg": "an onset curve against bit flip, values in degrees.",
     },
+    "controller": {
+        "kind": "`\"pid_hold\"` (required; the only kind: `RecedingHorizon` is available from Python only).",
+        "target": "the held direction `[Θ2, Θ3]` [rad]: plane 2 inclination and plane 3 azimuthal arc about "
+                  "`[run] azimuth_deg` (or the two keys below).",
+        "target_inclination_deg": "the held true inclination [°], 0 to 180 (default: the start inclination).",
+        "target_azimuth_deg": "the held true azimuth [°] (default: `[run] azimuth_deg`, an arc of 0); converted "
+                              "with `target_inclination_deg` to the direction whose survey reads them.",
+        "kp": "proportional gain, scaled: F\\* per radian, ≥ 0, a number or a per-plane pair (default 0).",
+        "ki": "integral gain: F\\* per (rad·ℓ1), ≥ 0 (default 0).",
+        "kd": "derivative gain: F\\* per (rad/ℓ1), ≥ 0 (default 0).",
+        "kp_kn_per_deg": "`kp` in kN per degree (physical scenarios; plain numbers only).",
+        "ki_kn_per_deg_m": "`ki` in kN per (°·m) of integrated error (physical scenarios; plain numbers only).",
+        "kd_kn_m_per_deg": "`kd` in kN per (°/m) of error rate (physical scenarios; plain numbers only).",
+        "sensor_offset": "required: the sensor's distance behind the bit (scaled), a whole number ≥ 1 of steps "
+                         "(or `sensor_offset_m`).",
+        "sensor_offset_m": "`sensor_offset` in metres (physical scenarios).",
+        "survey_interval": "length between survey stations, a whole number of steps, the command held between "
+                           "them (scaled; default: every step).",
+        "survey_interval_m": "`survey_interval` in metres (physical scenarios).",
+        "noise": "standard deviation of the measurement noise [rad], a number or per-plane pair (needs `seed`).",
+        "noise_deg": "`noise` in degrees.",
+        "seed": "an integer ≥ 0: the noise's PRNG key `jax.random.key(seed)` (required with noise > 0).",
+        "max_force": "the actuator's force limit |F| (scaled, > 0; default: `rss_limit_kn` if given, else none).",
+        "max_force_kn": "`max_force` in kN (physical scenarios; at most `rss_limit_kn`).",
+        "max_rate": "the actuator's largest force change per unit length, F\\* per ℓ1 (> 0; default: none).",
+        "max_rate_kn_per_m": "`max_rate` in kN per metre (physical scenarios; plain numbers only).",
+    },
 }
 
 #: The validator's tables, in the order a scenario usually has them.
@@ -129,6 +158,7 @@ TABLES = [
     ("output", "[output]", S._OUTPUT),
     ("sweep", "[sweep]", S._SWEEP_OPTS),
     ("stability", "[stability]", S._STABILITY),
+    ("controller", "[controller]", S._CONTROLLER),
 ]
 
 
@@ -194,6 +224,12 @@ def generate() -> str:
                       ", ".join(f"`{k}`" for k in S._STABILITY_CURVES if not k.endswith("_deg")) + ")",
                       "is a list or a `{start, stop, num, log}` range and gives one onset curve ηΠ\\*(value);",
                       "without any, walk and flip over ±30°.", ""]
+        elif name == "controller":
+            lines += ["Closes the loop of `run` and `sweep` with a `PIDHold` ([steering](steering.md)), passed to",
+                      "`simulate`/`sweep` as `controller`; `[rss]` stays the feed-forward (`force = [0, 0]` for",
+                      "plain feedback). The controller measures the hole direction in the angle variables about",
+                      "`[run] azimuth_deg` ([CLI](cli.md#closed-loop-steering-controller)). Gains are ≥ 0",
+                      "(positive gains are negative feedback).", ""]
         lines += ["| key | meaning |", "| --- | --- |"]
         for key in keys:
             text = WRITTEN.get(name, {}).get(key) or docs.get(name, {}).get(key)
