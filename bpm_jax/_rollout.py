@@ -239,24 +239,26 @@ def _depend_on(carry, inputs):
     return jax.tree_util.tree_map(tie, carry)
 
 
-def _scan_steps(body, state, forces, chunk):
-    """``lax.scan(body, state, forces)``, optionally as checkpointed chunks of `chunk` steps."""
+def _scan_steps(body, state, xs, chunk):
+    """``lax.scan(body, state, xs)``, optionally as checkpointed chunks of `chunk` steps
+    (`xs` a pytree of per-step inputs with a leading step axis)."""
     if chunk is None or chunk == 1:  # (chunk 1: the body itself is checkpointed per step)
-        return jax.lax.scan(body, state, forces)
-    N = forces.shape[0]
+        return jax.lax.scan(body, state, xs)
+    tree = jax.tree_util.tree_map
+    N = jax.tree_util.tree_leaves(xs)[0].shape[0]
     # prevent_cse=False: the scan already keeps the recomputation from being merged away
     run = jax.checkpoint(lambda st, fs: jax.lax.scan(body, st, fs), prevent_cse=False)
     k = N // chunk
     pieces = []
     if k:
-        state, outs = jax.lax.scan(run, state, forces[: k * chunk].reshape((k, chunk) + forces.shape[1:]))
-        pieces.append(jax.tree_util.tree_map(lambda a: a.reshape((k * chunk,) + a.shape[2:]), outs))
+        state, outs = jax.lax.scan(run, state, tree(lambda a: a[: k * chunk].reshape((k, chunk) + a.shape[1:]), xs))
+        pieces.append(tree(lambda a: a.reshape((k * chunk,) + a.shape[2:]), outs))
     if N > k * chunk:
-        state, outs = run(state, forces[k * chunk:])
+        state, outs = run(state, tree(lambda a: a[k * chunk:], xs))
         pieces.append(outs)
     if len(pieces) == 1:
         return state, pieces[0]
-    return state, jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b], axis=0), *pieces)
+    return state, tree(lambda a, b: jnp.concatenate([a, b], axis=0), *pieces)
 
 
 _ANGLES = Angles()
@@ -289,25 +291,35 @@ def _simulate(params, rss, start, grid, N, dtype, chunk=None, smoothing=None, pr
         state0 = kin.init(params, grid, start, dtype)
     if acc0 is None:
         acc0 = observer.init(ctx)
-    carry = _depend_on((state0, acc0, loop), deps + (() if initial is None else (initial,)))
+    # The scan runs N + 1 grid points: the last one's output describes ξ = length and its
+    # step is discarded, so the compiled program holds one copy of the step (an extra
+    # step after the scan would compile a second one). The latest output rides in the
+    # carry (a few numbers) for the observers that store nothing per step.
+    out0 = jax.tree_util.tree_map(jnp.zeros_like, jax.eval_shape(
+        lambda: kin.step(params, model, state0, forces[0], False)[1]))
+    carry = _depend_on((state0, acc0, loop, out0), deps + (() if initial is None else (initial,)))
 
     def force(lp, f_ff, index):
         return loop_force(controller, grid, lp, f_ff, index, dtype) if closed else (f_ff, lp)
 
-    def body(c, f_ff):
-        st, acc, lp = c
-        acc = observer.see_state(acc, st, ctx)
+    def body(c, xs):
+        st, acc, lp, _ = c
+        f_ff, inside = xs
+        acc2 = observer.see_state(acc, st, ctx)
         f, lp = force(lp, f_ff, st.index)
         st2, out = kin.step(params, model, st, f, remat)
         if closed:
             lp = loop_record(lp, st.index, kin.directions(out, start)[0])
-        acc, saved = observer.update(acc, out, st.index, ctx)
-        return (st2, acc, lp), (saved, f if closed else None)
+        acc2, saved = observer.update(acc2, out, st.index, ctx)
+        # the end point (index N) is only an output: the accumulators see the N steps
+        acc2 = jax.tree_util.tree_map(lambda a, b: jnp.where(inside, a, b), acc2, acc)
+        return (st2, acc2, lp, out), (saved, f if closed else None)
 
-    (final, acc, lp), (saved, applied) = _scan_steps(body, carry, forces, chunk)
-    f_last, _ = force(lp, forces[-1], final.index)
-    last = kin.step(params, model, final, f_last, False)[1]
-    f_all = jnp.concatenate([applied if closed else forces, f_last[None]], axis=0)
+    inputs = jnp.concatenate([forces, forces[-1:]], axis=0)
+    inside = jnp.arange(N + 1) < N
+    (_, acc, _, last), (saved, applied) = _scan_steps(body, carry, (inputs, inside), chunk)
+    saved = jax.tree_util.tree_map(lambda a: a[:N], saved)
+    f_all = applied if closed else inputs
     return observer.finalize(acc, saved, last, f_all, ctx)
 
 
