@@ -33,6 +33,7 @@ nav:
       - benchmarks/index.md
       - Full run (results.md): benchmarks/results.md
       - Options beyond model D (results_extensions.md): benchmarks/results_extensions.md
+      - First-call latency (results_latency.md): benchmarks/results_latency.md
   - Gallery: gallery.md
   - Examples (notebooks, scenarios): examples.md
   - API reference:

@@ -60,3 +60,17 @@ def test_numpy_loop_is_the_same_scheme():
         np.testing.assert_allclose(np.asarray(tr.hole_direction), ref["hole"], rtol=0, atol=1e-12)
         np.testing.assert_allclose(np.asarray(tr.bit_direction), ref["bit"], rtol=0, atol=1e-12)
         np.testing.assert_allclose(np.asarray(tr.contact_force)[:, 0], ref["contact"], rtol=0, atol=1e-12)
+
+
+def test_latency_benchmark_runs_and_counts_second_call_compiles(tmp_path):
+    # the latency runner's machinery on its cheapest row: a fresh child, the compile
+    # counter, the JSON and Markdown files
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO)] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
+    cmd = [sys.executable, "-m", "benchmarks.latency", "--only", "yardstick", "--out", str(tmp_path)]
+    proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rows = json.loads((tmp_path / "results_latency.json").read_text())["rows"]
+    (toy,) = rows
+    assert toy["first_compiles"] >= 1 and toy["second_compiles"] == 0  # one jitted function, reused
+    assert "| yardstick: jitted toy scan |" in (tmp_path / "results_latency.md").read_text()
