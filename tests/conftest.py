@@ -14,6 +14,12 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.05")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 # LAPACK calls here are tiny (≤ 260²): BLAS threads only contend with the other worker
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# The suite's time is mostly XLA:CPU compiles of programs that then run for
+# milliseconds: LLVM's optimisation level 0 compiles them in about 25 % less CPU time
+# (tests/test_simulate.py: 143 s → 107 s) and runs them a little slower. Tests only;
+# benchmarks and users keep XLA's default. Inherited by subprocesses and kernels.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
 
 import jax  # noqa: E402
 

@@ -102,19 +102,26 @@ def test_one_solver_tangent_is_the_finite_difference_for_every_wall():
     walls["smooth circle"] = Smoothed(walls["circle"], jnp.asarray(0.05))
     walls["smooth ellipse"] = Smoothed(walls["ellipse"], jnp.asarray(0.05))
     dq = jnp.asarray(rng.normal(size=(m, 2)))
-    for name, wall in walls.items():
-        f = lambda x, wall=wall: solve(wall, x, Cb, jnp.zeros_like(x), 4, 12)
+    eps = 1e-6
+
+    # one compiled program per wall type (the wall is an argument): value, tangent and
+    # the central differences of the offsets and of the wall geometry (clearances /
+    # axes / μ, by the same rule), all in one call
+    @jax.jit
+    def check(wall):
+        f = lambda x: solve(wall, x, Cb, jnp.zeros_like(x), 4, 12)
         F, dF = jax.jvp(f, (q,), (dq,))
-        assert float(jnp.max(residual(wall, q, Cb, F))) < 1e-13, name
-        eps = 1e-6
         fd = (f(q + eps * dq) - f(q - eps * dq)) / (2 * eps)
-        np.testing.assert_allclose(dF, fd, atol=1e-6, err_msg=name)
-        # wall-geometry tangent (clearances / axes / μ) by the same rule
         dwall = jax.tree_util.tree_map(lambda x: 0.1 * jnp.ones_like(x), wall)
-        g = lambda t, wall=wall, dwall=dwall: solve(jax.tree_util.tree_map(lambda w, d: w + t * d, wall, dwall),
-                                                    q, Cb, jnp.zeros_like(q), 4, 12)
-        _, dG = jax.jvp(g, (0.0,), (1.0,))
-        fdg = (g(eps) - g(-eps)) / (2 * eps)
+        g = lambda t: solve(jax.tree_util.tree_map(lambda w, d: w + t * d, wall, dwall), q, Cb, jnp.zeros_like(q), 4, 12)
+        _, dG = jax.jvp(g, (jnp.zeros(()),), (jnp.ones(()),))
+        fdg = (g(jnp.asarray(eps)) - g(jnp.asarray(-eps))) / (2 * eps)
+        return jnp.max(residual(wall, q, Cb, F)), dF, fd, dG, fdg
+
+    for name, wall in walls.items():
+        res, dF, fd, dG, fdg = check(wall)
+        assert float(res) < 1e-13, name
+        np.testing.assert_allclose(dF, fd, atol=1e-6, err_msg=name)
         np.testing.assert_allclose(dG, fdg, atol=1e-6, err_msg=name)
 
 

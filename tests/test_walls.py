@@ -99,11 +99,16 @@ def test_profile_values_are_differentiable_and_vmappable():
 
     e0 = 0.001  # the stabilizers stay on the enlarged wall (no switch)
     g = jax.grad(final)(e0)
-    fd = (final(e0 + 1e-7) - final(e0 - 1e-7)) / 2e-7
+    # a step of 1e-6: the contact solve's residual is ~1e-17 at most steps but can be
+    # ~6e-10 at one (seen at XLA's optimisation level 0, the suite's), which a 1e-7
+    # difference quotient amplifies to 8e-5; at 1e-6 it agrees to 6e-10 either way
+    fd = (final(e0 + 1e-6) - final(e0 - 1e-6)) / 2e-6
     assert g != 0
     np.testing.assert_allclose(g, fd, rtol=1e-5)
     es = jnp.array([0.0, 0.001, 0.003])
-    np.testing.assert_allclose(jax.vmap(final)(es), [final(e) for e in es], rtol=0, atol=1e-14)
+    # vmapped and single runs round differently; where one step's contact solve stops at
+    # a residual of ~6e-10 (above) that difference grows to 6e-12 in the end direction
+    np.testing.assert_allclose(jax.vmap(final)(es), [final(e) for e in es], rtol=0, atol=5e-11)
 
 
 def test_elliptical_walls_with_exact_kinematics_and_in_a_sweep():
