@@ -3,9 +3,10 @@
 - ``bpm-jax demo [--out DIR] [--quick]``: the README's main job (seed step responses
   and a small stability map, PNG + CSV).
 - ``bpm-jax run scenario.toml [--out DIR] [--units si|us]``: simulate one scenario file;
-  writes the trajectory CSV, step-response and well-path figures (and a survey for
-  physical scenarios, always in SI as `read_survey_csv` reads it); ``--units`` (or the
-  scenario's ``[output] units``) names the physical columns' and the well path's units.
+  writes the trajectory CSV, step-response and well-path figures (and a survey CSV for
+  physical scenarios); ``--units`` (or the scenario's ``[output] units``) names the
+  physical columns', the well path's and the survey's units (`read_survey_csv` reads
+  either survey back by its header).
 - ``bpm-jax sweep scenario.toml [--out DIR] [--resume] [--cluster ADDRESS]``: the
   scenario's ``[sweep]`` grid with a progress bar; writes the metrics chunk by chunk
   to the Parquet store ``sweep_store/`` (``--resume`` continues it), the per-case
@@ -200,7 +201,8 @@ def _run(sc, out: Path, units: str | None = None) -> list[Path]:
         total = float(tr.xi[-1]) * float(sc.scales.length)
         interval = min(sc.survey_interval_m, total)
         written.append(Path(write_survey_csv(out / "survey.csv", survey(tr, sc.scales, interval,
-                                                                        azimuth0_deg=sc.path_azimuth_deg))))
+                                                                        azimuth0_deg=sc.path_azimuth_deg),
+                                             units="us" if units == "us" else "si")))
     res = float(np.max(np.asarray(tr.ncp_residual)))
     print(f"{sc.title}: ξ = {sc.length:g}, final Θ0 = ({float(hole[-1, 0]):.6g}, "
           f"{float(hole[-1, 1]):.6g}) rad, contact residual max {res:.2e}")

@@ -411,21 +411,34 @@ def _survey(md, xi, d, ell, azimuth0_deg):
 
 
 _COLUMNS = ("MD_m", "INC_deg", "AZI_deg", "TVD_m", "N_m", "E_m", "DLS_deg_per_30m")
+_COLUMNS_US = ("MD_ft", "INC_deg", "AZI_deg", "TVD_ft", "N_ft", "E_ft", "DLS_deg_per_100ft")
 _FIELDS = ("md", "inclination", "azimuth", "tvd", "north", "east", "dls")
+_FT = 0.3048  # m, exactly
 
 
-def write_survey_csv(path: str | os.PathLike, survey: Survey) -> str:
-    """Write a `Survey` as CSV: header ``MD_m,INC_deg,AZI_deg,TVD_m,N_m,E_m,DLS_deg_per_30m``.
+def write_survey_csv(path: str | os.PathLike, survey: Survey, *, units: str = "si") -> str:
+    """Write a `Survey` as CSV.
 
-    Values are written with 12 significant digits. Returns the path written.
+    `units`: ``"si"`` (default; header ``MD_m,INC_deg,AZI_deg,TVD_m,N_m,E_m,DLS_deg_per_30m``)
+    or ``"us"`` (``MD_ft,INC_deg,AZI_deg,TVD_ft,N_ft,E_ft,DLS_deg_per_100ft``; 1 ft =
+    0.3048 m exactly). `read_survey_csv` reads either back by its header. Values are
+    written with 12 significant digits. Returns the path written.
     """
+    if units not in ("si", "us"):
+        raise ValueError(f"units must be 'si' or 'us', got {units!r}")
     cols = [np.asarray(getattr(survey, f), dtype=float).reshape(-1) for f in _FIELDS]
     n = cols[0].size
     if any(c.size != n for c in cols):
         raise ValueError("survey columns have different lengths")
+    header = _COLUMNS
+    if units == "us":
+        header = _COLUMNS_US
+        # lengths in ft; a dogleg per 30 m is (100 ft / 30 m) times that per 100 ft
+        cols = [c / _FT if f in ("md", "tvd", "north", "east") else c * (100 * _FT / 30.0) if f == "dls" else c
+                for f, c in zip(_FIELDS, cols)]
     path = os.fspath(path)
     with open(path, "w", encoding="utf-8", newline="\n") as fh:
-        fh.write(",".join(_COLUMNS) + "\n")
+        fh.write(",".join(header) + "\n")
         for row in zip(*cols):
             fh.write(",".join(f"{v:.12g}" for v in row) + "\n")
     return path
@@ -471,15 +484,37 @@ def _header_index(names, lineno, path):
     return idx
 
 
+def _length_factors(names, idx, lineno, path):
+    """Metres per unit of the MD, TVD, N and E columns, from their headers: ``ft`` (as
+    in ``MD_ft``, ``MD (ft)``, ``TVD[feet]``) is 0.3048, ``m`` or no unit 1; another
+    length unit is refused."""
+    out = {}
+    for k in ("md", "tvd", "n", "e"):
+        if k not in idx:
+            continue
+        raw = names[idx[k]].lower()
+        tokens = [w for w in re.split(r"[\s_\-/\(\)\[\]]+", raw) if w][1:]
+        if any(t in ("ft", "feet", "foot", "usft") for t in tokens):
+            out[k] = _FT
+        elif any(t in ("in", "km", "cm", "mm", "yd", "mi") for t in tokens):
+            raise ValueError(f"{path}, line {lineno}: column {names[idx[k]]!r}: depths in m or ft only")
+        else:
+            out[k] = 1.0
+    return out
+
+
 def read_survey_csv(path: str | os.PathLike, *, start: ArrayLike | None = None) -> Survey:
     """Read a survey file and recompute its positions by minimum curvature.
 
     Accepts the CSV of `write_survey_csv` and plain MD / inclination / azimuth files
     (3 columns, comma-, semicolon- or whitespace-separated, with or without a header
     line; blank lines and lines starting with ``#`` are skipped). Headers are matched
-    by name (MD, INC, AZI, TVD, N, E; unit suffixes like ``_m`` or ``(deg)`` are
-    ignored). Without a header, 3 columns mean MD, INC, AZI and 7 columns the order
-    of `write_survey_csv`. Angles in degrees, depths in metres.
+    by name (MD, INC, AZI, TVD, N, E; angle unit suffixes like ``(deg)`` are
+    ignored); depth columns whose header names feet (``MD_ft``, ``TVD (ft)``, as
+    `write_survey_csv` writes them with ``units="us"``) are converted to metres, the
+    others are metres. Without a header, 3 columns mean MD, INC, AZI and 7 columns
+    the order of SI `write_survey_csv`. Angles in degrees. The `Survey` returned is
+    SI.
 
     **Arguments:**
 
@@ -497,6 +532,7 @@ def read_survey_csv(path: str | os.PathLike, *, start: ArrayLike | None = None) 
     with open(path, encoding="utf-8") as fh:
         lines = fh.read().splitlines()
     idx: dict[str, int] | None = None
+    factors: dict[str, float] = {}  # metres per unit of each length column (header)
     ncols = None
     rows = []  # (lineno, values)
     for lineno, raw in enumerate(lines, start=1):
@@ -513,6 +549,7 @@ def read_survey_csv(path: str | os.PathLike, *, start: ArrayLike | None = None) 
             ncols = len(fields)
             if not numeric:
                 idx = _header_index(fields, lineno, path)
+                factors = _length_factors(fields, idx, lineno, path)
                 continue
             if ncols == 3:
                 idx = {"md": 0, "inc": 1, "azi": 2}
@@ -537,7 +574,7 @@ def read_survey_csv(path: str | os.PathLike, *, start: ArrayLike | None = None) 
         rows.append((lineno, vals))
     if not rows or idx is None:
         raise ValueError(f"{path}: no survey stations found")
-    md = np.array([r[1][idx["md"]] for r in rows])
+    md = np.array([r[1][idx["md"]] for r in rows]) * factors.get("md", 1.0)
     inc = np.array([r[1][idx["inc"]] for r in rows])
     azi = np.array([r[1][idx["azi"]] for r in rows])
     for k in range(1, len(rows)):
@@ -552,7 +589,7 @@ def read_survey_csv(path: str | os.PathLike, *, start: ArrayLike | None = None) 
     if start is None:
         if all(k in idx for k in ("tvd", "n", "e")):
             first = rows[0][1]
-            start = (first[idx["n"]], first[idx["e"]], first[idx["tvd"]])
+            start = tuple(first[idx[k]] * factors.get(k, 1.0) for k in ("n", "e", "tvd"))
         else:
             start = (0.0, 0.0, 0.0)
     return survey_from_stations(md, inc, azi, start=start)

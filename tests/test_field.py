@@ -538,7 +538,15 @@ def test_run_in_us_and_si_units_convert_exactly(tmp_path, monkeypatch):
         np.testing.assert_allclose(us[a] * factor, si[b], rtol=1e-10, atol=1e-300, err_msg=a)
     assert np.max(si["dls_deg_per_30m"]) > 1.0 and np.max(si["contact_force_1_kn"]) > 0.0
     np.testing.assert_allclose(seen["ft"] * 0.3048, seen["m"], rtol=1e-13)
-    assert (tmp_path / "us" / "survey.csv").read_text() == (tmp_path / "si" / "survey.csv").read_text()  # SI both
+    # the survey in each run's units, the same stations read back (SI) from either
+    heads = [(tmp_path / d / "survey.csv").read_text().splitlines()[0] for d in ("us", "si")]
+    assert heads == ["MD_ft,INC_deg,AZI_deg,TVD_ft,N_ft,E_ft,DLS_deg_per_100ft",
+                     "MD_m,INC_deg,AZI_deg,TVD_m,N_m,E_m,DLS_deg_per_30m"]
+    s_us, s_si = (bpm.read_survey_csv(tmp_path / d / "survey.csv") for d in ("us", "si"))
+    # (12 significant digits in ft and in m; the DLS, recomputed over each interval, is the
+    # most sensitive: measured 6e-9 relative)
+    for name in s_si._fields:
+        np.testing.assert_allclose(getattr(s_us, name), getattr(s_si, name), rtol=1e-8, atol=1e-9, err_msg=name)
 
 
 THREE_STAB = ONE_STAB.split("[[component]]\ntype = \"stabilizer\"")[0] + """[[component]]

@@ -264,6 +264,35 @@ def test_csv_round_trip(tmp_path):
     assert float(r.tvd[0]) == 1000.0  # tie-in from the file's first row
 
 
+def test_csv_in_us_units(tmp_path):
+    # the same survey in ft (1 ft = 0.3048 m exactly) and °/100 ft: the numbers by hand
+    s = survey_from_stations([0.0, 30.0, 60.0, 95.0, 140.0], [0.0, 2.0, 5.5, 9.0, 9.0],
+                             [0.0, 30.0, 33.0, 40.0, 355.0], start=(5.0, -3.0, 1000.0))
+    p = write_survey_csv(tmp_path / "us.csv", s, units="us")
+    lines = open(p).read().splitlines()
+    assert lines[0] == "MD_ft,INC_deg,AZI_deg,TVD_ft,N_ft,E_ft,DLS_deg_per_100ft"
+    row = np.array([float(v) for v in lines[2].split(",")])
+    np.testing.assert_allclose(row[[0, 3, 4, 5]], np.array([s.md[1], s.tvd[1], s.north[1], s.east[1]]) / 0.3048,
+                               rtol=1e-11)
+    np.testing.assert_allclose(row[1:3], [2.0, 30.0], rtol=1e-12)
+    # a dogleg of D per 30 m is D · 30.48 / 30 per 100 ft
+    np.testing.assert_allclose(row[6], float(s.dls[1]) * 30.48 / 30.0, rtol=1e-11)
+    r = read_survey_csv(p)  # back in SI, by the header's units
+    for name in s._fields:
+        np.testing.assert_allclose(getattr(r, name), getattr(s, name), rtol=1e-11, atol=1e-9, err_msg=name)
+    # headers that name feet in other spellings are read as feet too; metres stay metres
+    q = tmp_path / "ft.txt"
+    q.write_text("MD (ft), Incl, Azim\n0, 0, 0\n100, 3, 45\n")
+    np.testing.assert_allclose(read_survey_csv(q).md, [0.0, 30.48], rtol=1e-14)
+    q.write_text("MD[m] INC AZI\n0 0 0\n100 3 45\n")
+    np.testing.assert_allclose(read_survey_csv(q).md, [0.0, 100.0], rtol=1e-14)
+    q.write_text("MD (km), INC, AZI\n0, 0, 0\n1, 3, 45\n")
+    with pytest.raises(ValueError, match="line 1: column 'MD \\(km\\)': depths in m or ft only"):
+        read_survey_csv(q)
+    with pytest.raises(ValueError, match="units"):
+        write_survey_csv(tmp_path / "x.csv", s, units="imperial")
+
+
 def test_read_plain_three_column_files(tmp_path):
     ref = survey_from_stations([100.0, 130.0, 160.0], [1.0, 4.0, 8.0], [200.0, 210.0, 215.0])
     p = tmp_path / "a.txt"
