@@ -351,3 +351,20 @@ def test_roots_are_found_at_double_roots():
         sv = np.linalg.svd(np.asarray(bpm.closed_loop_matrix(p, c, r)), compute_uv=False)
         assert sv[-2] < 1e-8 * sv[0], (r, sv[-3:])
     np.testing.assert_allclose(roots[0].real, float(bpm.closed_loop_abscissa(p, c)), rtol=0, atol=1e-9)
+
+
+def test_fit_params_through_the_loop_recovers_the_truth():
+    # a hole steered by a known PI hold: fitting ηΠ and walk through the same closed loop
+    # recovers them from noise-free surveys (the controller held fixed)
+    truth = params(eta_pi=0.5, weight=2.45e-3, walk=0.1)
+    c = bpm.PIDHold(target=(0.05, 0.0), kp=0.2, ki=0.05, sensor=bpm.Sensor(offset=OFFSET))
+    L = 10.0
+    clean = bpm.simulate(truth, ZERO[:200], L, SPU, controller=c)
+    assert np.ptp(np.asarray(clean.rss_force)[:, 0]) > 1e-3  # the loop steers
+    res = bpm.fit_params(truth.replace(eta_pi=0.4, walk=0.05), bpm.DirectionRecord.from_trajectory(clean),
+                         ZERO[:200], which=("eta_pi", "walk"), length=L, steps_per_unit=SPU, controller=c)
+    assert res.converged
+    np.testing.assert_allclose([float(res.estimates["eta_pi"]), float(res.estimates["walk"])], [0.5, 0.1],
+                               rtol=0, atol=1e-7)
+    np.testing.assert_allclose(np.asarray(res.trajectory.hole_direction), np.asarray(clean.hole_direction),
+                               rtol=0, atol=1e-9)
