@@ -52,7 +52,7 @@ import optax
 
 from ._closed_loop import _check_no_kd, _essential_bound, _gains, _loop_law, _prepare, closed_loop_abscissa
 from ._control import Controller, PIDHold
-from ._options import DEFAULT_STEPS_PER_UNIT
+from ._options import DEFAULT_STEPS_PER_UNIT, _check_int
 from ._params import LEAF_NAMES, Params, _values
 from ._rollout import simulate
 
@@ -194,12 +194,6 @@ class TuneResult(NamedTuple):
     feedthrough: float
 
 
-def _check_count(name, v, low=1):
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
-        raise ValueError(f"{name} must be an integer ≥ {low}, got {v!r}")
-    return int(v)
-
-
 @functools.lru_cache(maxsize=16)
 def _jitted_update(tx):
     return jax.jit(tx.update)
@@ -254,11 +248,11 @@ def tune_gains(params: Params, controller: PIDHold,
     gains = tuple(gains)
     if not gains or any(g not in ("kp", "ki", "kd") for g in gains) or len(set(gains)) != len(gains):
         raise ValueError(f"gains must be distinct names among 'kp', 'ki', 'kd', got {gains!r}")
-    steps = _check_count("steps", steps)
+    steps = _check_int("steps", steps, 1)
     if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not 0 < margin <= 1:
         raise ValueError(f"margin must be a number in (0, 1], got {margin!r}")
     margin = float(margin)
-    patience = _check_count("patience", patience)
+    patience = _check_int("patience", patience, 1)
     if not (isinstance(tol, (int, float)) and math.isfinite(tol) and tol > 0):
         raise ValueError(f"tol must be a finite number > 0, got {tol!r}")
     if optimizer is None:
@@ -435,7 +429,7 @@ def _draw(distributions, n, key):
         if not isinstance(d, (Uniform, Normal, LogNormal, Truncated)):
             raise ValueError(f"distributions[{k!r}] must be a bpm_jax Uniform, Normal, LogNormal or Truncated, "
                              f"got {d!r}")
-    n = _check_count("n", n)
+    n = _check_int("n", n, 1)
     # the unit points from the JAX key (case k is row k), mapped through each inverse CDF
     u = np.asarray(jax.random.uniform(jax.random.fold_in(key, 0), (n, len(distributions)), jnp.result_type(float)),
                    dtype=float)
