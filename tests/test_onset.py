@@ -28,7 +28,15 @@ SEGMENTS = ((1.0, 1.0), (1.0, 0.8, 1.2), (1.0, 0.5, 1.0, 1.5))
 def bench(eta_pi=0.2, **kw):
     base = dict(segments=(1.0, 1.0), rss_position=1 / 6, eta_pi=eta_pi, epsilon=0.1, weight=0.0, clearance=0.0)
     base.update(kw)
+    # one clearance value per non-ideal stabilizer (the same value for each), the shape
+    # the property tests draw: a BHA structure then compiles its programs once per file
+    base["clearance"] = per_stabilizer(base["clearance"], base["segments"])
     return bpm.Params(**base)
+
+
+def per_stabilizer(clearance, segments):
+    """A scalar clearance as one (equal) value per non-ideal stabilizer."""
+    return tuple(np.broadcast_to(np.asarray(clearance, float), (len(segments) - 1,)).tolist())
 
 
 def test_the_reported_wrong_roots_are_now_onsets():
@@ -43,7 +51,7 @@ def test_the_reported_wrong_roots_are_now_onsets():
     h3 = bpm.critical_eta_pi(p3)
     assert float(h3.eta_pi) == pytest.approx(bpm.stability_boundary(p3).onset, rel=1e-10)
     assert float(h3.eta_pi) == pytest.approx(0.2651, abs=1e-4)
-    ps = p.replace(clearance=1e-3)
+    ps = p.replace(clearance=per_stabilizer(1e-3, p.segments))
     hs = bpm.critical_eta_pi(ps, "steady", rss=(2e-3, 2e-3))
     assert bool(hs.has_onset) and float(hs.eta_pi) == pytest.approx(
         bpm.stability_boundary(ps, "steady", (2e-3, 2e-3)).onset, rel=1e-10)
@@ -162,7 +170,7 @@ def test_step_map_linearisation_agrees_with_linear_stability():
         e25, e50 = np.min(np.abs(s25 - r)), np.min(np.abs(s50 - r))
         assert e50 < 5e-5 * max(abs(r), 1.0) and (e25 > 6 * e50 or e25 < 1e-9)  # third order
     # about a steady state with the bit tilt saturated: the gauge row linearised
-    q = bpm.Params(segments=(1.0, 1.0), eta_pi=0.3, epsilon=0.1, walk=w, flip=w, clearance=1e-3,
+    q = bpm.Params(segments=(1.0, 1.0), eta_pi=0.3, epsilon=0.1, walk=w, flip=w, clearance=(1e-3,),
                    tilt_limit=0.005)
     F = (3e-2, 0.0)
     r = bpm.linear_stability(q, "steady", F, n_roots=5)

@@ -33,6 +33,22 @@ def _half_p2p(x):
     return np.max(np.ptp(x, axis=0)) / 2
 
 
+#: the rollout length of the unforced runs with a tilt limit (ψ* set, zero RSS force,
+#: `SPU`, a kicked bit): shorter runs are the first samples of one this long (the
+#: rollout is causal; on XLA:CPU they came out bit for bit those of the shorter
+#: run's own program), so one compiled program serves the tests below
+SPIRAL_LENGTH = 240.0
+
+
+def _spiral(p, length, initial_bit_inclination):
+    """`simulate(p, 0, length, SPU, initial_bit_inclination=...)` for `p` with a tilt
+    limit: the first ``length · SPU + 1`` samples of the `SPIRAL_LENGTH` run."""
+    assert p.has_tilt_limit and length <= SPIRAL_LENGTH
+    tr = bpm.simulate(p, jnp.zeros(2), SPIRAL_LENGTH, SPU, initial_bit_inclination=initial_bit_inclination)
+    n = int(round(length * SPU)) + 1
+    return jax.tree_util.tree_map(lambda a: np.asarray(a)[:n], tr)  # (NumPy slices: nothing to compile)
+
+
 @pytest.fixture(scope="module")
 def hopf_walk():
     p = bpm.Params(eta_pi=0.15, walk=0.2, **BENCH)
@@ -129,7 +145,7 @@ def test_limit_cycle_below_onset_decay_above():
     out = {}
     for eta in (0.8 * eta_c, 1.1 * eta_c):
         p = bpm.Params(eta_pi=eta, tilt_limit=0.002, **BENCH)
-        tr = bpm.simulate(p, jnp.zeros(2), 240.0, SPU, initial_bit_inclination=jnp.array([1e-3, 0.0]))
+        tr = _spiral(p, 240.0, jnp.array([1e-3, 0.0]))
         kappa = np.diff(np.asarray(tr.hole_direction), axis=0) / h
         out[eta] = [_half_p2p(kappa[-2 * w:-w]), _half_p2p(kappa[-w:]), _half_p2p(kappa[:w])]
         assert np.all(np.linalg.norm(np.asarray(tr.bit_tilt), axis=1) <= 0.002 * (1 + 1e-12))
@@ -176,7 +192,7 @@ def test_pitch_approaches_linear_period_near_onset(hopf_walk):
     h = 1 / SPU
     for frac in (0.6, 0.8, 0.95):
         p = bpm.Params(eta_pi=frac * eta_c, walk=0.2, tilt_limit=0.002, **BENCH)
-        tr = bpm.simulate(p, jnp.zeros(2), 200.0, SPU, initial_bit_inclination=jnp.array([1e-3, 0.0]))
+        tr = _spiral(p, 200.0, jnp.array([1e-3, 0.0]))
         psi = np.asarray(tr.bit_tilt)[-40 * SPU:]
         assert np.min(np.linalg.norm(psi, axis=1)) > 0.95 * 0.002  # saturated spiral: |ψ| ≈ ψ*
         errs.append(abs(_period(psi[:, 0], h) - pitch_lin))
@@ -197,7 +213,7 @@ def test_sweep_limit_cycle_metrics_match_simulate(hopf_walk):
     assert names[1, 0] in ("decaying", "settled") and names[1, 1] in ("decaying", "settled")
     assert np.isnan(r.pitch[0, 1]) and r.max_gauge_force[0, 1] == 0
     # the bounded case against reductions of the stored trajectory
-    tr = bpm.simulate(base.replace(eta_pi=eta[0], tilt_limit=0.002), jnp.zeros(2), L, SPU, initial_bit_inclination=x0)
+    tr = _spiral(base.replace(eta_pi=eta[0], tilt_limit=0.002), L, x0)
     h = 1 / SPU
     w = int(win * SPU)
     kappa = np.diff(np.asarray(tr.hole_direction), axis=0) / h
@@ -242,7 +258,8 @@ def test_gradients_wrt_rss_force_and_tilt_limit_match_fd():
     # finite at zero force (nothing saturates) and with an infinite limit (inactive row)
     g0 = jax.grad(final, argnums=(0, 1))(0.0, jnp.inf)
     assert np.all(np.isfinite(np.asarray(g0))) and float(g0[1]) == 0.0
-    np.testing.assert_allclose(g0[0], jax.grad(lambda f: final(f, 1.0))(0.0), rtol=1e-10)
+    # (the d/dforce at a finite, never-reached limit, by the gradient program above)
+    np.testing.assert_allclose(g0[0], jax.grad(final, argnums=(0, 1))(0.0, 1.0)[0], rtol=1e-10)
 
 
 def test_gradient_of_limit_cycle_amplitude_wrt_tilt_limit():
