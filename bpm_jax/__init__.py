@@ -86,6 +86,7 @@ from ._periodic import period_map as period_map
 from ._periodic import periodic_branch as periodic_branch
 from ._periodic import periodic_orbit as periodic_orbit
 from ._periodic import settled_state as settled_state
+from ._periodic import wave_state as wave_state
 from ._profile import ClearanceProfile as ClearanceProfile
 from ._profile import stabilizer_clearances as stabilizer_clearances
 from ._rollout import DEFAULT_STEPS_PER_UNIT as DEFAULT_STEPS_PER_UNIT

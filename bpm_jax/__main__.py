@@ -391,18 +391,25 @@ def _limit_cycle(sc, out: Path, simulations: int = 5) -> list[Path]:
     names = br.status_name()
     rows = [dict(eta_pi=f"{float(br.eta_pi[k]):.10g}", status=str(names[k]), **fields(br, k))
             for k in range(len(br.eta_pi))]
-    head = (f"bpm_jax limit-cycle: {sc.title}; the spiral branch born at the onset ηΠ* = {onset:.10g} "
-            "(ideal stabilizers, no gravity, no RSS force); stable from the co-rotating linearisation")
+    head = (f"bpm_jax limit-cycle: {sc.title}; the spiral branch born at the ideal stabilizers' onset ηΠ* = "
+            f"{onset:.10g} (no gravity, no RSS force; the scenario's clearances opened from 0); stable from the "
+            "co-rotating linearisation")
     written = [_write_csv(out / "limit_cycle.csv", rows, head)]
 
-    # every coexisting wave at 8 of the branch's ηΠ values
+    # every coexisting wave at 8 of the branch's ηΠ values (ideal stabilizers only)
     etas = np.asarray(br.eta_pi)[np.linspace(0, len(br.eta_pi) - 1, 8).round().astype(int)]
-    ws = jax.vmap(lambda e: rotating_waves(sc.params._replace_unchecked(eta_pi=e)))(jnp.asarray(etas))
-    wnames = ws.status_name()
-    wrows = [dict(eta_pi=f"{etas[i]:.10g}", wave=str(k), **fields(jax.tree_util.tree_map(lambda v: v[i], ws), k))
-             for i in range(len(etas)) for k in range(wnames.shape[1]) if wnames[i, k] == "spiral"]
-    written.append(_write_csv(out / "limit_cycle_waves.csv", wrows,
-                              f"bpm_jax limit-cycle: {sc.title}; every rotating wave with 0.2 ≤ |ω| ≤ 40 per ℓ1"))
+    ws, wrows = None, []
+    if sc.params.n_nonideal and np.any(np.asarray(sc.params.clearances()) != 0):
+        print("note: with a clearance the branch is followed from the ideal stabilizers' wave (each stabilizer "
+              "slides on its wall or floats); rotating_waves lists ideal stabilizers' waves only, so "
+              "limit_cycle_waves.csv is not written")
+    else:
+        ws = jax.vmap(lambda e: rotating_waves(sc.params._replace_unchecked(eta_pi=e)))(jnp.asarray(etas))
+        wnames = ws.status_name()
+        wrows = [dict(eta_pi=f"{etas[i]:.10g}", wave=str(k), **fields(jax.tree_util.tree_map(lambda v: v[i], ws), k))
+                 for i in range(len(etas)) for k in range(wnames.shape[1]) if wnames[i, k] == "spiral"]
+        written.append(_write_csv(out / "limit_cycle_waves.csv", wrows,
+                                  f"bpm_jax limit-cycle: {sc.title}; every rotating wave with 0.2 ≤ |ω| ≤ 40 per ℓ1"))
 
     simulated = None
     if simulations:

@@ -22,6 +22,14 @@ traced parameter is exact.
 The amplitude is fixed by |ψ| = ψ*: the wave's null vector gives the hole-direction
 amplitude per unit tilt, hence the curvature (dogleg) amplitude and the radius of the
 spiral about its axis.
+
+Non-ideal stabilizers (a circular clearance R̃*): on a rotating wave each one either
+slides round its wall (|δ| = R̃*, a wall force of constant magnitude: another constant
+gain, F = −c δ, c ≥ 0) or floats (|δ| < R̃*, F = 0). With u = c/(1 + c) ∈ [0, 1) the
+unknowns are (ω, amplitude, a, u), and the equations the characteristic function and,
+per contact row, ``min(gain, 1 − amplitude/limit) = 0``, solved by semismooth Newton
+(`_wave_residual`). The branch is the ideal stabilizers' wave (clearances 0, u = 1)
+continued in the clearances from 0 to the parameters'.
 """
 
 from __future__ import annotations
@@ -36,7 +44,8 @@ import numpy as np
 from ._implicit import implicit_root
 from ._options import _check_int
 from ._params import Params, _values
-from ._stability import _E_PLUS, _dde_matrices, _delta, _generator_of, _law_matrix, critical_eta_pi
+from ._stability import _E_PLUS, _dde_matrices, _delta, _generator_of, _law_matrix, _linear_law, critical_eta_pi
+from ._step import _solve_walls, static_contact
 
 __all__ = ["RotatingWave", "spiral_limit_cycle", "spiral_branch", "rotating_waves", "WAVE_STATUS"]
 
@@ -46,7 +55,7 @@ WAVE_STATUS = (
     "no_onset",  # critical_eta_pi found no onset to start the branch from
     "above_onset",  # ηΠ ≥ ηΠ*: the straight hole is stable, no saturated spiral is born there
     "not_converged",  # Newton did not converge along the continuation
-    "negative_gain",  # converged to a < 0: not a saturated gauge (Λ ≥ 0 is violated)
+    "negative_gain",  # converged to a < 0 or to a wall that pulls (u ≥ 1): Λ ≥ 0 is violated, not a wave
     "empty",  # an unused slot of `rotating_waves` (fewer waves than max_waves in the range)
 )
 
@@ -74,7 +83,13 @@ class RotatingWave(NamedTuple):
       the spiral attracts nearby holes; `multiplier`: ``|exp(rightmost · pitch)|``, the
       largest non-trivial Floquet multiplier's modulus (per turn of the spiral);
       `trivial_residual`: how far the five structural roots (0, ±iω twice) of the
-      discretisation are from their exact values (a check of its resolution).
+      discretisation are from their exact values (a check of its resolution);
+    - `stabilizer_offset`, `wall_force`: ``(n − 1,)`` per non-ideal stabilizer, the
+      offset |δ| (R̃* on the wall, less when floating, 0 for an ideal one) and the wall
+      force's magnitude (units of F*); `on_wall`: it carries a force (slides on its
+      wall, or is ideal);
+    - `tilt_ratio`: the complex ratio of the tilt's phasor to the hole direction's
+      (ψ = Re(tilt_ratio · A e^{iωξ}) per component pair), e.g. for `wave_state`.
     """
 
     eta_pi: jax.Array
@@ -95,6 +110,10 @@ class RotatingWave(NamedTuple):
     stable: Any = None
     multiplier: Any = None
     trivial_residual: Any = None
+    stabilizer_offset: Any = None
+    wall_force: Any = None
+    on_wall: Any = None
+    tilt_ratio: Any = None
 
     def status_name(self):
         """`status` as names (numpy array of str, or a str for a single wave)."""
@@ -108,9 +127,24 @@ class RotatingWave(NamedTuple):
 
 
 def _iso(params: Params) -> Params:
-    """The parameters the wave's linear law uses: ideal stabilizers (held at the
-    centre), no gravity."""
+    """The parameters the wave's linear law uses: no gravity."""
     return params._replace_unchecked(weight=jnp.zeros_like(params.weight))
+
+
+# The wave's unknowns x = (ω, Â, a, u_1..u_m): the signed angular frequency, the
+# hole-direction amplitude in units of `_amplitude_unit`, the gauge gain a = Λ/ψ* and
+# each non-ideal stabilizer's wall fraction u_j (`_linear_law`'s `wall_fraction`:
+# 0 floats, 1 is held at the centre, in between it slides round its wall with the
+# reaction −u/(1 − u) δ).
+
+
+def _amplitude_unit(params: Params):
+    """The scale of Â: the tilt limit (every wave here has one)."""
+    return jnp.asarray(params.tilt_limit, jnp.result_type(float))
+
+
+def _law_of(params: Params, x):
+    return _law_matrix(_iso(params), "ideal", 0.0, None, gauge_gain=x[2], wall_fraction=x[3:])
 
 
 def _block_of(law, segments, omega):
@@ -121,26 +155,83 @@ def _block_of(law, segments, omega):
 
 
 def _whirl_block(params: Params, x):
-    """``e₊ᴴ Δ(iω; a) e₊`` (2 × 2 complex, on the forward-whirl components (V, W) of
-    the hole and bit directions) at ``x = (ω, a)``, ω signed (ω < 0: the backward whirl)."""
-    law = _law_matrix(_iso(params), "ideal", 0.0, None, gauge_gain=x[1])
-    return _block_of(law, params.segments, x[0])
+    """``e₊ᴴ Δ(iω; a, u) e₊`` (2 × 2 complex, on the forward-whirl components (V, W) of
+    the hole and bit directions), ω = x[0] signed (ω < 0: the backward whirl)."""
+    return _block_of(_law_of(params, x), params.segments, x[0])
 
 
-def _wave_residual(params: Params, x):
-    d = jnp.linalg.det(_whirl_block(params, x))
-    return jnp.stack([d.real, d.imag])
-
-
-def _amplitudes(params: Params, x, tilt):
-    """Hole-direction amplitude for |ψ| = `tilt`: the block's null vector (V, W),
-    ψ's component W − V."""
-    B = _whirl_block(params, x)
+def _null_vector(B):
+    """(V, W) with ``B (V, W) = 0`` for a singular 2 × 2 `B`, from its larger row."""
     r0 = jnp.stack([-B[0, 1], B[0, 0]])
     r1 = jnp.stack([B[1, 1], -B[1, 0]])
     use0 = jnp.sum(jnp.abs(B[0]) ** 2) >= jnp.sum(jnp.abs(B[1]) ** 2)
-    V, W = jnp.where(use0, r0, r1)
-    return tilt * jnp.abs(V) / jnp.abs(W - V)
+    return jnp.where(use0, r0, r1)
+
+
+def _safe_abs(z):
+    """|z| of complex entries summed over the last axis, with a finite derivative at 0."""
+    sq = jnp.sum(z.real ** 2 + z.imag ** 2, axis=-1)
+    pos = sq > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
+
+
+def _amp(z):
+    """Amplitude |Re(z e^{iωξ})| of a forward-whirl row z = c (1, −i): |c|."""
+    return _safe_abs(z) / np.sqrt(2)
+
+
+def _wave_rows(params: Params, x):
+    """The wave's contact rows per unit forward-whirl hole direction V = 1, as complex
+    2-vectors (times ``e^{iωξ}``, real part): stabilizer offsets δ (m, 2), wall forces
+    F (m, 2), tilt ψ (2,) and gauge row force F_g (2,); and the hole direction (2,)."""
+    B = _whirl_block(params, x)
+    V, W = _null_vector(B)
+    n = params.n_stabilizers
+    dt = jnp.result_type(float)
+    seg = jnp.asarray(params.segments, dt)
+    sk = jnp.concatenate([jnp.zeros(1, dt), jnp.cumsum(seg)])
+    s = 1j * x[0]
+    phi = (jnp.exp(-s * sk[:-1]) - jnp.exp(-s * sk[1:])) / (s * seg)  # chord means of e^{sξ}
+    e = jnp.asarray(_E_PLUS[:2, 0] * np.sqrt(2), complex)  # (1, −i): |Re(e e^{iωξ})| = 1
+    law = lambda z: _linear_law(_iso(params), z[:2 * n].reshape(n, 2), z[2 * n:], "ideal", 0.0, None,
+                                gauge_gain=x[2], wall_fraction=x[3:], with_rows=True)[2]
+    z = jnp.concatenate([(phi[:, None] * e[None, :]).ravel(), (W / V) * e])
+    # the rows are linear in (chords, w): evaluate the real map on the complex input
+    M = jax.jacfwd(lambda y: jnp.concatenate([r.ravel() for r in law(y)]))(jnp.zeros(2 * n + 2, dt))
+    r = M @ z
+    m = params.n_nonideal
+    return r[:2 * m].reshape(m, 2), r[2 * m:4 * m].reshape(m, 2), r[4 * m:4 * m + 2], r[4 * m + 2:], e
+
+
+def _slack_and_gain(params: Params, x):
+    """Per contact row (the gauge, then the non-ideal stabilizers): the gain (a/|ηΠ|,
+    u_j), the slack ``1 − amplitude/limit``, and whether the row has a limit
+    (clearance 0 holds the stabilizer: u = 1)."""
+    dt = jnp.result_type(float)
+    delta, _, psi, _, _ = _wave_rows(params, x)
+    amp = x[1] * _amplitude_unit(params)  # the hole direction's amplitude |Θ0 − axis|
+    limit_g = jnp.asarray(params.tilt_limit, dt)
+    R = params.clearances().astype(dt)
+    has = R > 0
+    slack_g = 1 - amp * _amp(psi) / limit_g
+    slack_s = 1 - amp * _amp(delta) / jnp.where(has, R, 1.0)
+    gain_g = x[2] / jnp.maximum(jnp.abs(params.eta_pi), 1e-300)
+    return (jnp.concatenate([gain_g[None], x[3:]]), jnp.concatenate([slack_g[None], slack_s]),
+            jnp.concatenate([jnp.ones(1, bool), has]))
+
+
+def _wave_residual(params: Params, x):
+    """det Δ₊(iω; a, u) = 0 (two real equations), and per contact row the
+    complementarity of its gain and slack, ``min(gain, slack) = 0`` (at a tie the
+    slack: the row is taken to touch), or ``u = 1`` for a row without clearance."""
+    d = jnp.linalg.det(_whirl_block(params, x))
+    gain, slack, has = _slack_and_gain(params, x)
+    ncp = jnp.where(gain < slack, gain, slack)
+    # the gauge is held saturated (a of either sign, checked after) while every
+    # stabilizer is held at the centre: the ideal branch of `_wave`'s first stage
+    ncp = ncp.at[0].set(jnp.where(jnp.any(has[1:]), ncp[0], slack[0]))
+    rows = jnp.where(has, ncp, x[2:] - 1)
+    return jnp.concatenate([jnp.stack([d.real, d.imag]), rows])
 
 
 def _rotation(angle):
@@ -148,22 +239,35 @@ def _rotation(angle):
     return jnp.stack([jnp.stack([c, -s], -1), jnp.stack([s, c], -1)], -2)
 
 
-def _corotating_generator(params: Params, omega, a, order):
+def _wave_state(params: Params, x):
+    """The wave's contact rows at ξ = 0 in the lab frame, real (mt, 2): their offsets
+    (δ, then ψ) and row forces (F, then F_g), at the wave's amplitude."""
+    delta, F, psi, Fg, _ = _wave_rows(params, x)
+    amp = x[1] * _amplitude_unit(params)
+    off = jnp.concatenate([delta, psi[None]], axis=0)
+    force = jnp.concatenate([F, Fg[None]], axis=0)
+    return (amp * off).real, (amp * force).real
+
+
+def _corotating_generator(params: Params, x, order):
     """The pseudospectral generator of the wave's linearisation in the co-rotating frame.
 
     Write each lateral pair of the lab-frame perturbation as ``R(ωξ) y(ξ)``. The
     isotropic part of the linear model commutes with rotations, so in ``y`` it keeps
     constant coefficients, with each delayed value rotated back, ``A_k → A_k R(−ω s̃_k)``,
-    and the derivative shifted by ``ωJ``. The saturated gauge is constant in this
-    frame: |ψ| = ψ* holds (no radial perturbation, the reaction's size is free) and
-    across ψ the reaction turns with it, G = Λ ψ/|ψ|, a gain a = Λ/ψ* (the wall-contact
-    tangent of a circle of radius ψ*). With the base tilt along plane 2 the tilt
-    responds to the cutters' force F0 only across, ``δψ = e₃ e₃ᵀ δF0 / (ηΠ cos ϖ + a)``.
+    and the derivative shifted by ``ωJ``. The contact rows' state is constant in this
+    frame, so they linearise to the contact solve's own tangent at the wave's state
+    at ξ = 0 (`contact="steady"`'s law with that tangent): a row on its wall (or the
+    saturated gauge, |ψ| = ψ*) is held radially and slides with the tangential
+    stiffness Λ/R; a floating row has no force.
     """
     dt = jnp.result_type(float)
-    den = params.eta_pi * jnp.cos(params.walk) + a
-    tilt_map = jnp.zeros((2, 2), dt).at[1, 1].set(1 / den)
-    law = _law_matrix(_iso(params), "ideal", 0.0, None, tilt_map=tilt_map)
+    omega = x[0]
+    off, F = _wave_state(params, x)
+    C, walls = static_contact(params, dt, True)
+    q = off - jnp.einsum("ijab,jb->ia", C, F)
+    T = jax.jacfwd(lambda q: _solve_walls(q, C, walls, F, 0, 0))(q)
+    law = _law_matrix(_iso(params), "steady", 0.0, T)
     A = _dde_matrices(law, params.segments)
     seg = jnp.asarray(params.segments, dt)
     lags = jnp.concatenate([jnp.zeros(1, dt), jnp.cumsum(seg)])
@@ -175,7 +279,7 @@ def _corotating_generator(params: Params, omega, a, order):
     return _generator_of(A, params.segments, order)
 
 
-def _wave_spectrum(params: Params, omega, a, order):
+def _wave_spectrum(params: Params, x, order):
     """Rightmost non-trivial root of the co-rotating linearisation, and the largest
     distance of the structural roots from their exact values.
 
@@ -183,7 +287,8 @@ def _wave_spectrum(params: Params, omega, a, order):
     axis is the same spiral drilled later) and ±iω twice (a rigid rotation of the whole
     hole and the integral's constant, the lab frame's double root s = 0 seen from the
     rotating frame). They are removed by nearest match before taking the rightmost."""
-    ev = jnp.linalg.eigvals(_corotating_generator(params, omega, a, order))
+    omega = x[0]
+    ev = jnp.linalg.eigvals(_corotating_generator(params, x, order))
     taken = jnp.zeros(ev.shape, bool)
     worst = jnp.zeros((), ev.real.dtype)
     for target in (0.0, 1.0, 1.0, -1.0, -1.0):
@@ -196,9 +301,11 @@ def _wave_spectrum(params: Params, omega, a, order):
 
 
 def _newton(p: Params, x, iterations, tol):
-    """Newton's method on the wave residual from `x`, on constants: the root, whether
-    it converged, and the Jacobian there."""
+    """Newton's method on the wave residual from `x` (semismooth on the contact rows'
+    complementarity), on constants: the root, whether it converged, and the Jacobian
+    there."""
     dt = x.dtype
+    k = x.shape[0]
 
     def body(_, c):
         x, step, J = c
@@ -207,7 +314,7 @@ def _newton(p: Params, x, iterations, tol):
         ok = jnp.all(jnp.isfinite(step))
         return jnp.where(ok, x - step, x), jnp.where(ok, step, jnp.inf), J
 
-    init = (x, jnp.full((2,), jnp.inf, dt), jnp.eye(2, dtype=dt))
+    init = (x, jnp.full((k,), jnp.inf, dt), jnp.eye(k, dtype=dt))
     x, step, J = jax.lax.fori_loop(0, iterations, body, init)
     return x, jnp.all(jnp.abs(step) <= tol * (1 + jnp.abs(x))) & jnp.all(jnp.isfinite(x)), J
 
@@ -216,22 +323,31 @@ def _tol(dt):
     return 0.1 * jnp.sqrt(jnp.finfo(dt).eps)
 
 
+def _unknowns(params: Params, omega, amplitude, gain, fraction):
+    m = params.n_nonideal
+    dt = jnp.result_type(float)
+    u = jnp.broadcast_to(jnp.asarray(fraction, dt), (m,))
+    return jnp.concatenate([jnp.stack([jnp.asarray(omega, dt), jnp.asarray(amplitude, dt),
+                                       jnp.asarray(gain, dt)]), u])
+
+
 def _finish(params: Params, x, ok, J, onset, status, order) -> RotatingWave:
-    """The `RotatingWave` of a converged root ``x = (ω signed, a)`` (NaN where `status`
-    is not "spiral"): the implicit-function derivative, the amplitudes for |ψ| = ψ*,
-    the co-rotating stability."""
+    """The `RotatingWave` of a converged root x (NaN where `status` is not "spiral"):
+    the implicit-function derivative, the amplitudes, the co-rotating stability."""
     dt = x.dtype
+    k = x.shape[0]
     const = jax.tree_util.tree_map(jax.lax.stop_gradient, params)
-    x_safe = jnp.where(ok, x, jnp.stack([1.0, 1.0]).astype(dt))
-    J_safe = jnp.where(ok, J, jnp.eye(2, dtype=dt))
+    x_safe = jnp.where(ok, x, _unknowns(params, 1.0, 1.0, 1.0, 0.5))
+    J_safe = jnp.where(ok, J, jnp.eye(k, dtype=dt))
     x_out = implicit_root(_wave_residual, x_safe, J_safe, params)
     residual = jnp.max(jnp.abs(_wave_residual(const, x_safe)))
     sense = jnp.sign(x_safe[0])
     omega = jnp.abs(x_out[0])
-    a = x_out[1]
-    tilt = jnp.asarray(params.tilt_limit, dt)
-    amp = _amplitudes(params, x_out, tilt)
-    root, trivial = _wave_spectrum(const, x_safe[0], x_safe[1], order)
+    a = x_out[2]
+    delta, F, psi, _, _ = _wave_rows(params, x_out)
+    amp = x_out[1] * _amplitude_unit(params)
+    tilt = amp * _amp(psi)
+    root, trivial = _wave_spectrum(const, x_safe, order)
     good = status == 0
     nan = jnp.asarray(jnp.nan, dt)
     pick = lambda v: jnp.where(good, v, nan)
@@ -241,36 +357,66 @@ def _finish(params: Params, x, ok, J, onset, status, order) -> RotatingWave:
         direction_amplitude=pick(amp), curvature_amplitude=pick(omega * amp), spiral_radius=pick(amp / omega),
         residual=jnp.where(ok, residual, jnp.inf), converged=ok, status=status.astype(jnp.int32),
         rightmost=jnp.where(good, root, jnp.asarray(jnp.nan, root.dtype)), stable=good & (root.real < 0),
-        multiplier=pick(jnp.exp(root.real * 2 * jnp.pi / jnp.abs(x_safe[0]))), trivial_residual=pick(trivial))
+        multiplier=pick(jnp.exp(root.real * 2 * jnp.pi / jnp.abs(x_safe[0]))), trivial_residual=pick(trivial),
+        stabilizer_offset=pick(amp * _amp(delta)), wall_force=pick(amp * _amp(F)),
+        on_wall=good & (x_safe[3:] > 0), tilt_ratio=jnp.where(good, psi[0], jnp.asarray(jnp.nan, psi.dtype)))
 
 
-@functools.partial(jax.jit, static_argnames=("steps", "iterations", "order"))
-def _wave(params: Params, eta_star, omega_star, *, steps, iterations, order):
+def _continue(p_of, x, ok, ts, iterations, tol):
+    """Natural continuation: Newton at ``p_of(t)`` for each t of `ts`, each started
+    from the previous root."""
+    k = x.shape[0]
+
+    def cont(c, t):
+        x, ok, _ = c
+        x, conv, J = _newton(p_of(t), x, iterations, tol)
+        return (x, ok & conv, J), None
+
+    (x, ok, J), _ = jax.lax.scan(cont, (x, ok, jnp.eye(k, dtype=x.dtype)), ts)
+    return x, ok, J
+
+
+@functools.partial(jax.jit, static_argnames=("steps", "iterations", "order", "clearance_steps"))
+def _wave(params: Params, eta_star, omega_star, *, steps, iterations, order, clearance_steps):
     dt = jnp.result_type(float)
+    m = params.n_nonideal
     const = jax.tree_util.tree_map(jax.lax.stop_gradient, params)
     eta_star = jax.lax.stop_gradient(jnp.asarray(eta_star, dt))
     omega_star = jax.lax.stop_gradient(jnp.asarray(omega_star, dt))
     target = jnp.asarray(const.eta_pi, dt)
     tol = _tol(dt)
+    R = const.clearances().astype(dt)
+    ideal = const._replace_unchecked(clearance=jnp.zeros_like(R)) if m else const
 
     # the sense: which whirl the Hopf pair (ω*, a = 0) belongs to
-    d_fwd = jnp.linalg.det(_whirl_block(const._replace_unchecked(eta_pi=eta_star), jnp.stack([omega_star, 0.0])))
-    d_bwd = jnp.linalg.det(_whirl_block(const._replace_unchecked(eta_pi=eta_star), jnp.stack([-omega_star, 0.0])))
+    at_onset = ideal._replace_unchecked(eta_pi=eta_star)
+    d_fwd = jnp.linalg.det(_whirl_block(at_onset, _unknowns(ideal, omega_star, 1.0, 0.0, 1.0)))
+    d_bwd = jnp.linalg.det(_whirl_block(at_onset, _unknowns(ideal, -omega_star, 1.0, 0.0, 1.0)))
     sense = jnp.where(jnp.abs(d_fwd) <= jnp.abs(d_bwd), 1.0, -1.0).astype(dt)
+    x0 = _unknowns(ideal, sense * omega_star, 1.0, 0.0, 1.0)
+    _, _, psi0, _, _ = _wave_rows(at_onset, x0)
+    x0 = x0.at[1].set(1 / _amp(psi0))  # |ψ| = ψ* at the onset's shape
 
-    # continuation from the Hopf point to the target ηΠ, each step's Newton started
-    # from the previous root
+    # 1. the ideal stabilizers' wave, from the Hopf point down to the target ηΠ
     etas = eta_star + (target - eta_star) * jnp.arange(1, steps + 1, dtype=dt) / steps
-
-    def cont(c, eta):
-        x, ok, _ = c
-        x, conv, J = _newton(const._replace_unchecked(eta_pi=eta), x, iterations, tol)
-        return (x, ok & conv, J), None
-
-    x0 = jnp.stack([sense * omega_star, jnp.zeros((), dt)])
-    (x, ok, J), _ = jax.lax.scan(cont, (x0, jnp.isfinite(eta_star), jnp.eye(2, dtype=dt)), etas)
-    status = jnp.where(~jnp.isfinite(eta_star), 1, jnp.where(target >= eta_star, 2,
-                                                                jnp.where(~ok, 3, jnp.where(x[1] < 0, 4, 0))))
+    x, ok, J = _continue(lambda e: ideal._replace_unchecked(eta_pi=e), x0, jnp.isfinite(eta_star), etas,
+                         iterations, tol)
+    negative = x[2] < 0
+    # 2. the clearances opened from 0 to theirs: each stabilizer either slides round
+    # its wall (started from the ideal wave's force, |δ| = R = (1 − u)/u |F|) or floats
+    if clearance_steps:
+        _, F, _, _, _ = _wave_rows(ideal, x)
+        force = x[1] * _amplitude_unit(const) * _amp(F)
+        r1 = R / clearance_steps
+        u1 = jnp.where(force > 0, force / (force + jnp.where(force > 0, r1, 1.0)), 0.0)
+        x = jnp.concatenate([x[:3], jnp.where(R > 0, u1, 1.0)])
+        taus = jnp.arange(1, clearance_steps + 1, dtype=dt) / clearance_steps
+        x, ok, J = _continue(lambda t: const._replace_unchecked(clearance=t * R), x, ok & ~negative, taus,
+                             iterations, tol)
+    # a wall that pulls (u > 1: c = u/(1 − u) < 0) is not a contact either
+    pulls = jnp.any((R > 0) & (x[3:] >= 1)) if m else False
+    status = jnp.where(~jnp.isfinite(eta_star), 1, jnp.where(target >= eta_star, 2, jnp.where(
+        negative, 4, jnp.where(~ok, 3, jnp.where(pulls | (x[2] < 0), 4, 0)))))
     return _finish(params, x, ok, J, eta_star, status, order)
 
 
@@ -316,18 +462,25 @@ def _waves(params: Params, lo, hi, *, n, max_waves, iterations, order):
     order_key = jnp.where(keep, om0, jnp.inf).ravel()
     idx = jnp.argsort(order_key)[:max_waves]
     used = jnp.isfinite(order_key[idx])
-    starts = jnp.stack([om0.ravel()[idx], a0.ravel()[idx]], -1)
+    ideal = const._replace_unchecked(clearance=jnp.zeros_like(const.clearances())) if const.n_nonideal else const
+
+    def start(om, a):
+        x0 = _unknowns(ideal, om, 1.0, a, 1.0)
+        return x0.at[1].set(1 / _amp(_wave_rows(ideal, x0)[2]))
+
+    starts = jax.vmap(start)(om0.ravel()[idx], a0.ravel()[idx])
     tol = _tol(dt)
-    x, conv, J = jax.vmap(lambda x0: _newton(const, x0, iterations, tol))(starts)
+    x, conv, J = jax.vmap(lambda x0: _newton(ideal, x0, iterations, tol))(starts)
     # a pole's false bracket, or two brackets refining to one wave: keep the first
     same = jnp.abs(x[:, None, 0] - x[None, :, 0]) <= 1e-6 * (1 + jnp.abs(x[:, None, 0]))
     earlier = jnp.tril(same & (used & conv)[None, :], k=-1)
     dup = jnp.any(earlier, axis=1)
     inside = (jnp.abs(x[:, 0]) >= lo * (1 - 1e-9)) & (jnp.abs(x[:, 0]) <= hi * (1 + 1e-9))
     ok = used & conv & ~dup & inside
-    status = jnp.where(~used | (used & conv & (dup | ~inside)), 5, jnp.where(~conv, 3, jnp.where(x[:, 1] < 0, 4, 0)))
+    status = jnp.where(~used | (used & conv & (dup | ~inside)), 5, jnp.where(~conv, 3, jnp.where(x[:, 2] < 0, 4, 0)))
     nan = jnp.full((), jnp.nan, dt)
-    return jax.vmap(lambda xk, okk, Jk, sk: _finish(params, xk, okk, Jk, nan, sk, order))(x, ok, J, status)
+    held = params._replace_unchecked(clearance=jnp.zeros_like(params.clearances())) if params.n_nonideal else params
+    return jax.vmap(lambda xk, okk, Jk, sk: _finish(held, xk, okk, Jk, nan, sk, order))(x, ok, J, status)
 
 
 def spiral_limit_cycle(params: Params, *, steps: int = 16, iterations: int = 12,
@@ -353,23 +506,32 @@ def spiral_limit_cycle(params: Params, *, steps: int = 16, iterations: int = 12,
     like `generator_matrix` with `order` Chebyshev intervals: `rightmost`, `stable`,
     `multiplier`. They carry no derivative.
 
-    Traced values are not checked: the wave holds the stabilizers at the hole centre and
-    leaves gravity out whatever the clearance and weight.
+    Non-ideal stabilizers (circular clearances R̃* > 0): the ideal stabilizers' wave at
+    the parameters' ηΠ is continued in the clearances, opened from 0 in `steps` equal
+    steps (module docstring); on the result each stabilizer slides on its wall or
+    floats (`on_wall`, `stabilizer_offset`, `wall_force`). Beyond the fold where the
+    gauge lets go (a → 0) no saturated spiral exists and the continuation reports
+    "not_converged"; a wall that would have to pull is "negative_gain". `onset` is
+    the ideal stabilizers' Hopf point (with floating stabilizers the straight hole
+    of these BHAs is stable: the spiral coexists with it).
 
-    Jittable and vmappable over every traced parameter (ηΠ, ε, Δ, walk, flip, ψ*);
-    differentiable by the implicit function theorem at the root, so d(pitch)/d(walk)
-    is one `jax.grad`. Not yet covered: non-ideal stabilizers that float or stay on the
-    wall all around the cycle, and cycles that are not rotating waves (gravity, a
-    steering force, planar rippling): those need the shooting method of the
-    limit-cycle roadmap; the function refuses them. `rotating_waves` lists every wave
-    at the parameters' ηΠ, not only the branch born at the onset.
+    Traced values are not checked: the wave leaves gravity out whatever the weight (a
+    traced clearance is continued like a concrete non-zero one).
+
+    Jittable and vmappable over every traced parameter (ηΠ, ε, Δ, walk, flip, ψ*, the
+    clearances); differentiable by the implicit function theorem at the root, so
+    d(pitch)/d(walk) is one `jax.grad`. Not covered: elliptical walls, gravity, a
+    steering force, planar rippling (no rotating wave: use `periodic_orbit`); the
+    function refuses them. `rotating_waves` lists every wave at the parameters' ηΠ
+    (ideal stabilizers), not only the branch born at the onset.
     """
     steps, iterations = _check_wave(params, steps, iterations)
     order = _check_int("order", order, 8)
     if onset is None:  # the branch's start only: no derivative flows through the search
         onset = critical_eta_pi(jax.tree_util.tree_map(jax.lax.stop_gradient, params), "ideal")
     hp = onset
-    return _wave(params, hp.eta_pi, hp.omega, steps=steps, iterations=iterations, order=order)
+    return _wave(params, hp.eta_pi, hp.omega, steps=steps, iterations=iterations, order=order,
+                 clearance_steps=_clearance_steps(params, steps))
 
 
 def spiral_branch(params: Params, fractions: Any = None, *, steps: int = 16, iterations: int = 12,
@@ -395,8 +557,9 @@ def rotating_waves(params: Params, omega_range: tuple[float, float] = (0.2, 40.0
     `omega_range` (per ℓ1), in both rotation senses: several coexist, and
     `spiral_limit_cycle` follows only the one born at the onset.
 
-    Same assumptions as `spiral_limit_cycle` (ideal stabilizers, no gravity, no RSS
-    force, a tilt limit). For each ω the gauge gain that makes the forward-whirl
+    Same assumptions as `spiral_limit_cycle` (no gravity, no RSS force, a tilt limit),
+    and ideal stabilizers: it refuses a non-zero clearance (a traced one is taken as
+    0). For each ω the gauge gain that makes the forward-whirl
     characteristic function vanish has a closed form (`bpm_jax._limit_cycle._waves`);
     the waves are where it is real and ≥ 0, bracketed on `n` frequencies per sense and
     refined by Newton's method. Returns a `RotatingWave` with a leading axis of
@@ -408,6 +571,10 @@ def rotating_waves(params: Params, omega_range: tuple[float, float] = (0.2, 40.0
     derivative like `spiral_limit_cycle`'s.
     """
     _check_wave(params, iterations, iterations)
+    if _clearance_steps(params, 1):
+        raise ValueError("rotating_waves lists the waves of ideal stabilizers (every clearance 0): with a clearance "
+                         "each stabilizer may slide on its wall or float, and the waves are followed from the ideal "
+                         "one by spiral_limit_cycle instead")
     n = _check_int("n", n, 8)
     max_waves = _check_int("max_waves", max_waves, 1)
     iterations = _check_int("iterations", iterations, 1)
@@ -416,6 +583,15 @@ def rotating_waves(params: Params, omega_range: tuple[float, float] = (0.2, 40.0
     if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo < hi):
         raise ValueError(f"omega_range must be (lo, hi) with 0 < lo < hi, finite, got {omega_range!r}")
     return _waves(params, lo, hi, n=n, max_waves=max_waves, iterations=iterations, order=order)
+
+
+def _clearance_steps(params: Params, steps):
+    """Steps of the clearance continuation: none when every clearance is a concrete 0
+    (ideal stabilizers), else `steps`."""
+    if not params.n_nonideal:
+        return 0
+    c = _values(params.clearance)
+    return 0 if c is not None and np.all(c == 0) else steps
 
 
 def _check_wave(params: Params, steps, iterations):
@@ -433,11 +609,9 @@ def _check_wave(params: Params, steps, iterations):
     if w is not None and np.any(w != 0):
         raise ValueError("spiral_limit_cycle needs weight = 0: gravity breaks the rotation symmetry a rotating "
                          "wave needs (its cycles are not rotating waves)")
-    if params.n_nonideal:
-        c = _values(params.clearance)
-        if (c is not None and np.any(c != 0)) or params.has_ellipse:
-            raise ValueError("spiral_limit_cycle supports ideal stabilizers only (every clearance 0): with a "
-                             "clearance the stabilizers' contact along the cycle is not modelled here yet")
+    if params.n_nonideal and params.has_ellipse:
+        raise ValueError("spiral_limit_cycle needs circular clearances: an elliptical wall breaks the rotation "
+                         "symmetry a rotating wave needs (use periodic_orbit)")
     steps = _check_int("steps", steps, 1)
     iterations = _check_int("iterations", iterations, 1)
     return steps, iterations

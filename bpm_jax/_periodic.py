@@ -73,10 +73,11 @@ from .contact import check_smoothing
 from .kinematics import Angles
 
 if TYPE_CHECKING:  # annotations only (`bpm_jax._typing`)
+    from ._limit_cycle import RotatingWave
     from ._typing import ArrayLike
 
 __all__ = ["PeriodicOrbit", "PeriodicBranch", "periodic_orbit", "periodic_branch", "orbit_trajectory",
-           "period_map", "settled_state"]
+           "period_map", "settled_state", "wave_state"]
 
 _ANGLES = Angles()
 _SAVE_ALL = SaveAll()
@@ -429,6 +430,32 @@ def settled_state(params: Params, length: float, *, rss: ArrayLike = (0.0, 0.0),
     x0 = jnp.zeros((2 + 6 * grid.buffer_length,), dtype).at[:2].set(jnp.asarray(initial_tilt, dtype))
     M = int(round(length / grid.h)) + 4
     return _jit_map(params, r, x0, jnp.asarray(M - 4, dtype) * grid.h, grid, M, sm)[0]
+
+
+def wave_state(params: Params, wave: RotatingWave, *, steps_per_unit: int = DEFAULT_STEPS_PER_UNIT) -> jax.Array:
+    """The state vector of a rotating wave (one `RotatingWave` of `spiral_limit_cycle`
+    or `rotating_waves`) at phase 0, on the grid of `steps_per_unit`: the exact
+    spiral's hole direction ``Θ0(ξ) = A (cos ωξ, sin ωξ)`` over the delay window (each
+    row its partial integrals at the stage fractions, in closed form) and the bit
+    direction Θ0(0) + ψ(0). A start for `periodic_orbit` on that wave (stable or not;
+    a simulation reaches only the attractors): the shooting then finds the
+    discretised model's own cycle, an independent check of the wave."""
+    grid, _, _, _ = _check(params, (0.0, 0.0), steps_per_unit, (0, 1), None)
+    if not isinstance(getattr(wave, "tilt_ratio", None), (jax.Array, np.ndarray, complex)):
+        raise ValueError("wave must be one RotatingWave of spiral_limit_cycle or rotating_waves")
+    dtype = params.dtype
+    L, h = grid.buffer_length, grid.h
+    om = jnp.asarray(wave.omega * wave.sense, dtype)
+    amp = jnp.asarray(wave.direction_amplitude, dtype)
+    if jnp.ndim(om) != 0:
+        raise ValueError(f"wave must be a single wave (scalar fields), got omega of shape {jnp.shape(om)}")
+    start = -(L - jnp.arange(L, dtype=dtype)) * h  # each row's step start, oldest first
+    c = jnp.asarray(np.asarray(rk.C[1:]), dtype)
+    # ∫ from ξ_k to ξ_k + c h of e^{iωξ}: the rows of (cos ωξ, sin ωξ) = Re((1, −i) e^{iωξ})
+    integral = (jnp.exp(1j * om * (start[:, None] + c[None, :] * h)) - jnp.exp(1j * om * start[:, None])) / (1j * om)
+    rows = amp * jnp.stack([integral.real, integral.imag], axis=-1)  # (L, 3, 2)
+    bit = amp * (1 + jnp.asarray(wave.tilt_ratio))
+    return jnp.concatenate([jnp.stack([bit.real, bit.imag]).astype(dtype), (rows / h).reshape(-1).astype(dtype)])
 
 
 def periodic_orbit(params: Params, period: float, *, state: ArrayLike | None = None, rss: ArrayLike = (0.0, 0.0),

@@ -185,7 +185,7 @@ def _characteristic_jit(params, s, contact, inclination, tangent, segs):
     return _delta(law, params.segments if segs is None else segs, s)
 
 
-def _law_matrix(params, contact, inclination, tangent, segments=None, gauge_gain=None, tilt_map=None):
+def _law_matrix(params, contact, inclination, tangent, segments=None, gauge_gain=None, wall_fraction=None):
     """The linearised bit law as one real matrix ``L`` (4, 2n + 2): ``(dθ0/dξ, Θ0) =
     L (chords, w)`` (`_linear_law` is linear, so this is exact and its complex
     extension is the same matrix)."""
@@ -194,7 +194,7 @@ def _law_matrix(params, contact, inclination, tangent, segments=None, gauge_gain
 
     def f(z):
         rate, direction = _linear_law(params, z[:2 * n].reshape(n, 2), z[2 * n:], contact, inclination, tangent,
-                                      segments, gauge_gain, tilt_map)
+                                      segments, gauge_gain, wall_fraction)
         return jnp.concatenate([rate, direction])
 
     return jax.jacfwd(f)(jnp.zeros(2 * n + 2, dt))
@@ -219,8 +219,8 @@ def _delta(law, segments, s):
     return jnp.concatenate([top, bottom], axis=0)
 
 
-def _linear_law(params, chords, w, contact, inclination, tangent, segments=None, gauge_gain=None, tilt_map=None,
-                rss_force=None):
+def _linear_law(params, chords, w, contact, inclination, tangent, segments=None, gauge_gain=None, wall_fraction=None,
+                rss_force=None, with_rows=False):
     """Linearised bit law for chord-mean perturbations `chords` (n, 2) and bit
     perturbation `w` (2,): returns (dθ0/dξ, Θ0), both linear in the inputs.
 
@@ -231,9 +231,14 @@ def _linear_law(params, chords, w, contact, inclination, tangent, segments=None,
 
     `gauge_gain` a (`bpm_jax._limit_cycle`): a saturated gauge whose reaction is the
     constant gain G = aψ, so the cutters' law is ``(ηΠ R(−ϖ) + a) ψ = F0``; ``None``
-    (default) is the law without it. `tilt_map` M (2, 2), instead: the tilt is ``ψ =
-    M F0`` (a saturated gauge linearised about a rotating wave, in its co-rotating
-    frame: stiff along ψ, gain a across it).
+    (default) is the law without it. `wall_fraction` u (m,) (with ``"ideal"``): each
+    non-ideal stabilizer's wall reaction is the constant gain ``F_j = −c_j δ_j``,
+    ``c_j = u_j/(1 − u_j)`` (a stabilizer sliding round a circular wall on a rotating
+    wave), written ``(1 − u_j) F_j = −u_j δ_j`` so that u = 0 floats and u = 1 holds
+    it at the centre (the ideal law).
+
+    `with_rows`: also return the contact rows, ``(δ, F, ψ, F_g)``: the stabilizer offsets and
+    wall forces, the tilt and the gauge's row force (F_g = −G).
 
     `rss_force` (2,): an RSS force perturbation (linear in it too; ``None`` is zero),
     for the closed-loop analysis (`bpm_jax._closed_loop`).
@@ -248,7 +253,11 @@ def _linear_law(params, chords, w, contact, inclination, tangent, segments=None,
     f_rss = zr if rss_force is None else rss_force
     free = bha_statics(segments, g, f_rss, params.rss_position, load, zf)
     f_gauge = zr
-    if contact == "ideal" and m:
+    if contact == "ideal" and m and wall_fraction is not None:
+        C = jnp.asarray(contact_compliance(segments), dtype=dt)
+        u = jnp.asarray(wall_fraction, dt)
+        fc = jnp.linalg.solve((1 - u)[:, None] * jnp.eye(m, dtype=dt) + u[:, None] * C, -u[:, None] * free.deflection)
+    elif contact == "ideal" and m:
         C = jnp.asarray(contact_compliance(segments), dtype=dt)
         fc = -jnp.linalg.solve(C, free.deflection)
     elif contact == "steady" and tangent.shape[0]:
@@ -264,16 +273,19 @@ def _linear_law(params, chords, w, contact, inclination, tangent, segments=None,
     r = bha_statics(segments, g, f_rss, params.rss_position, load, fc)
     # the bit law of the simulator; the cutters carry F0 + F_g when the gauge is loaded
     rate = bit_rate(r.bit_moment, params.eta_pi, params.epsilon, params.flip)
-    if tilt_map is not None:
-        return rate, w - tilt_map @ (r.bit_force + f_gauge)
     if gauge_gain is None:
-        return rate, hole_direction(w, r.bit_force + f_gauge, params.eta_pi, params.walk)
-    # ψ = (α + βJ)⁻¹ F0 = (α F0 − β J F0)/(α² + β²), ηΠ R(−ϖ) + a = α + βJ
-    alpha = params.eta_pi * jnp.cos(params.walk) + gauge_gain
-    beta = -params.eta_pi * jnp.sin(params.walk)
-    F = r.bit_force + f_gauge
-    JF = jnp.stack([-F[1], F[0]])
-    return rate, w - (alpha * F - beta * JF) / (alpha ** 2 + beta ** 2)
+        direction = hole_direction(w, r.bit_force + f_gauge, params.eta_pi, params.walk)
+    else:
+        # ψ = (α + βJ)⁻¹ F0 = (α F0 − β J F0)/(α² + β²), ηΠ R(−ϖ) + a = α + βJ
+        alpha = params.eta_pi * jnp.cos(params.walk) + gauge_gain
+        beta = -params.eta_pi * jnp.sin(params.walk)
+        F = r.bit_force
+        JF = jnp.stack([-F[1], F[0]])
+        direction = w - (alpha * F - beta * JF) / (alpha ** 2 + beta ** 2)
+        f_gauge = -gauge_gain * (w - direction)
+    if with_rows:
+        return rate, direction, (r.deflection, fc, w - direction, f_gauge)
+    return rate, direction
 
 
 def _det(params, s, contact, inclination, tangent=None, segments=None):
