@@ -35,17 +35,31 @@ continued in the clearances from 0 to the parameters'.
 from __future__ import annotations
 
 import functools
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._bha import bha_statics
+from ._bit import hole_direction
 from ._implicit import implicit_root
 from ._options import _check_int
 from ._params import Params, _values
-from ._stability import _E_PLUS, _dde_matrices, _delta, _generator_of, _law_matrix, _linear_law, critical_eta_pi
-from ._step import _solve_walls, static_contact
+from ._stability import (
+    _E_PLUS,
+    _dde_matrices,
+    _delta,
+    _generator_of,
+    _law_matrix,
+    _linear_law,
+    _segment_values,
+    critical_eta_pi,
+)
+from ._step import _solve_walls, gauge_radius, param_walls
+
+if TYPE_CHECKING:  # annotations only (`bpm_jax._typing`)
+    from ._typing import ArrayLike
 
 __all__ = ["RotatingWave", "spiral_limit_cycle", "spiral_branch", "rotating_waves", "WAVE_STATUS"]
 
@@ -143,8 +157,9 @@ def _amplitude_unit(params: Params):
     return jnp.asarray(params.tilt_limit, jnp.result_type(float))
 
 
-def _law_of(params: Params, x):
-    return _law_matrix(_iso(params), "ideal", 0.0, None, gauge_gain=x[2], wall_fraction=x[3:])
+def _law_of(th, x):
+    params, seg = th
+    return _law_matrix(_iso(params), "ideal", 0.0, None, seg, gauge_gain=x[2], wall_fraction=x[3:])
 
 
 def _block_of(law, segments, omega):
@@ -154,10 +169,13 @@ def _block_of(law, segments, omega):
     return E.conj().T @ D @ E
 
 
-def _whirl_block(params: Params, x):
+def _whirl_block(th, x):
     """``e₊ᴴ Δ(iω; a, u) e₊`` (2 × 2 complex, on the forward-whirl components (V, W) of
-    the hole and bit directions), ω = x[0] signed (ω < 0: the backward whirl)."""
-    return _block_of(_law_of(params, x), params.segments, x[0])
+    the hole and bit directions), ω = x[0] signed (ω < 0: the backward whirl).
+
+    ``th = (params, segments)``: the parameters and the segment lengths (a traced
+    array for derivatives and vmaps over λ values, `Params.segments` is static)."""
+    return _block_of(_law_of(th, x), th[1], x[0])
 
 
 def _null_vector(B):
@@ -180,20 +198,20 @@ def _amp(z):
     return _safe_abs(z) / np.sqrt(2)
 
 
-def _wave_rows(params: Params, x):
+def _wave_rows(th, x):
     """The wave's contact rows per unit forward-whirl hole direction V = 1, as complex
     2-vectors (times ``e^{iωξ}``, real part): stabilizer offsets δ (m, 2), wall forces
     F (m, 2), tilt ψ (2,) and gauge row force F_g (2,); and the hole direction (2,)."""
-    B = _whirl_block(params, x)
+    params, seg = th
+    B = _whirl_block(th, x)
     V, W = _null_vector(B)
     n = params.n_stabilizers
     dt = jnp.result_type(float)
-    seg = jnp.asarray(params.segments, dt)
     sk = jnp.concatenate([jnp.zeros(1, dt), jnp.cumsum(seg)])
     s = 1j * x[0]
     phi = (jnp.exp(-s * sk[:-1]) - jnp.exp(-s * sk[1:])) / (s * seg)  # chord means of e^{sξ}
     e = jnp.asarray(_E_PLUS[:2, 0] * np.sqrt(2), complex)  # (1, −i): |Re(e e^{iωξ})| = 1
-    law = lambda z: _linear_law(_iso(params), z[:2 * n].reshape(n, 2), z[2 * n:], "ideal", 0.0, None,
+    law = lambda z: _linear_law(_iso(params), z[:2 * n].reshape(n, 2), z[2 * n:], "ideal", 0.0, None, seg,
                                 gauge_gain=x[2], wall_fraction=x[3:], with_rows=True)[2]
     z = jnp.concatenate([(phi[:, None] * e[None, :]).ravel(), (W / V) * e])
     # the rows are linear in (chords, w): evaluate the real map on the complex input
@@ -203,12 +221,13 @@ def _wave_rows(params: Params, x):
     return r[:2 * m].reshape(m, 2), r[2 * m:4 * m].reshape(m, 2), r[4 * m:4 * m + 2], r[4 * m + 2:], e
 
 
-def _slack_and_gain(params: Params, x):
+def _slack_and_gain(th, x):
     """Per contact row (the gauge, then the non-ideal stabilizers): the gain (a/|ηΠ|,
     u_j), the slack ``1 − amplitude/limit``, and whether the row has a limit
     (clearance 0 holds the stabilizer: u = 1)."""
+    params = th[0]
     dt = jnp.result_type(float)
-    delta, _, psi, _, _ = _wave_rows(params, x)
+    delta, _, psi, _, _ = _wave_rows(th, x)
     amp = x[1] * _amplitude_unit(params)  # the hole direction's amplitude |Θ0 − axis|
     limit_g = jnp.asarray(params.tilt_limit, dt)
     R = params.clearances().astype(dt)
@@ -220,12 +239,12 @@ def _slack_and_gain(params: Params, x):
             jnp.concatenate([jnp.ones(1, bool), has]))
 
 
-def _wave_residual(params: Params, x):
+def _wave_residual(th, x):
     """det Δ₊(iω; a, u) = 0 (two real equations), and per contact row the
     complementarity of its gain and slack, ``min(gain, slack) = 0`` (at a tie the
     slack: the row is taken to touch), or ``u = 1`` for a row without clearance."""
-    d = jnp.linalg.det(_whirl_block(params, x))
-    gain, slack, has = _slack_and_gain(params, x)
+    d = jnp.linalg.det(_whirl_block(th, x))
+    gain, slack, has = _slack_and_gain(th, x)
     ncp = jnp.where(gain < slack, gain, slack)
     # the gauge is held saturated (a of either sign, checked after) while every
     # stabilizer is held at the centre: the ideal branch of `_wave`'s first stage
@@ -239,17 +258,35 @@ def _rotation(angle):
     return jnp.stack([jnp.stack([c, -s], -1), jnp.stack([s, c], -1)], -2)
 
 
-def _wave_state(params: Params, x):
+def _wave_state(th, x):
     """The wave's contact rows at ξ = 0 in the lab frame, real (mt, 2): their offsets
     (δ, then ψ) and row forces (F, then F_g), at the wave's amplitude."""
-    delta, F, psi, Fg, _ = _wave_rows(params, x)
-    amp = x[1] * _amplitude_unit(params)
+    delta, F, psi, Fg, _ = _wave_rows(th, x)
+    amp = x[1] * _amplitude_unit(th[0])
     off = jnp.concatenate([delta, psi[None]], axis=0)
     force = jnp.concatenate([F, Fg[None]], axis=0)
     return (amp * off).real, (amp * force).real
 
 
-def _corotating_generator(params: Params, x, order):
+def _row_compliance(th):
+    """The contact rows' compliance blocks ``(mt, mt, 2, 2)``, ``∂offset_ia/∂F_jb`` (the
+    non-ideal stabilizers, then the gauge: `bpm_jax._step.static_contact`'s, here for
+    the segment lengths of `th`): the beam's for the stabilizers, and the tilt
+    ψ = R(ϖ)(F0 + F_g)/ηΠ, which the wall forces move through F0."""
+    params, seg = th
+    n, m = params.n_stabilizers, params.n_nonideal
+    dt = jnp.result_type(float)
+    z = jnp.zeros((2,), dt)
+
+    def offsets(F):
+        r = bha_statics(seg, jnp.zeros((n, 2), dt), z, params.rss_position, z, F[:m])
+        psi = -hole_direction(z, r.bit_force + F[m], params.eta_pi, params.walk)
+        return jnp.concatenate([r.deflection, psi[None]], axis=0)
+
+    return jax.jacfwd(offsets)(jnp.zeros((m + 1, 2), dt)).transpose(0, 2, 1, 3)
+
+
+def _corotating_generator(th, x, order):
     """The pseudospectral generator of the wave's linearisation in the co-rotating frame.
 
     Write each lateral pair of the lab-frame perturbation as ``R(ωξ) y(ξ)``. The
@@ -261,25 +298,26 @@ def _corotating_generator(params: Params, x, order):
     saturated gauge, |ψ| = ψ*) is held radially and slides with the tangential
     stiffness Λ/R; a floating row has no force.
     """
+    params, seg = th
     dt = jnp.result_type(float)
     omega = x[0]
-    off, F = _wave_state(params, x)
-    C, walls = static_contact(params, dt, True)
+    off, F = _wave_state(th, x)
+    C = _row_compliance(th)
+    walls = param_walls(params, dt).append(gauge_radius(params.tilt_limit, dt))
     q = off - jnp.einsum("ijab,jb->ia", C, F)
     T = jax.jacfwd(lambda q: _solve_walls(q, C, walls, F, 0, 0))(q)
-    law = _law_matrix(_iso(params), "steady", 0.0, T)
-    A = _dde_matrices(law, params.segments)
-    seg = jnp.asarray(params.segments, dt)
+    law = _law_matrix(_iso(params), "steady", 0.0, T, seg)
+    A = _dde_matrices(law, seg)
     lags = jnp.concatenate([jnp.zeros(1, dt), jnp.cumsum(seg)])
     eye = jnp.eye(2, dtype=dt)
     back = jax.vmap(lambda t: jnp.kron(eye, _rotation(-omega * t)))(lags)
     A = jnp.einsum("kab,kbc->kac", A, back)
     J = jnp.array([[0.0, -1.0], [1.0, 0.0]], dt)
     A = A.at[0].add(-omega * jnp.kron(eye, J))
-    return _generator_of(A, params.segments, order)
+    return _generator_of(A, seg, order)
 
 
-def _wave_spectrum(params: Params, x, order):
+def _wave_spectrum(th, x, order):
     """Rightmost non-trivial root of the co-rotating linearisation, and the largest
     distance of the structural roots from their exact values.
 
@@ -288,7 +326,7 @@ def _wave_spectrum(params: Params, x, order):
     hole and the integral's constant, the lab frame's double root s = 0 seen from the
     rotating frame). They are removed by nearest match before taking the rightmost."""
     omega = x[0]
-    ev = jnp.linalg.eigvals(_corotating_generator(params, x, order))
+    ev = jnp.linalg.eigvals(_corotating_generator(th, x, order))
     taken = jnp.zeros(ev.shape, bool)
     worst = jnp.zeros((), ev.real.dtype)
     for target in (0.0, 1.0, 1.0, -1.0, -1.0):
@@ -300,7 +338,7 @@ def _wave_spectrum(params: Params, x, order):
     return ev[jnp.argmax(re)], worst
 
 
-def _newton(p: Params, x, iterations, tol):
+def _newton(th, x, iterations, tol):
     """Newton's method on the wave residual from `x` (semismooth on the contact rows'
     complementarity), on constants: the root, whether it converged, and the Jacobian
     there."""
@@ -309,7 +347,7 @@ def _newton(p: Params, x, iterations, tol):
 
     def body(_, c):
         x, step, J = c
-        J, r = jax.jacfwd(lambda z: (lambda v: (v, v))(_wave_residual(p, z)), has_aux=True)(x)
+        J, r = jax.jacfwd(lambda z: (lambda v: (v, v))(_wave_residual(th, z)), has_aux=True)(x)
         step = jnp.linalg.solve(J, r)
         ok = jnp.all(jnp.isfinite(step))
         return jnp.where(ok, x - step, x), jnp.where(ok, step, jnp.inf), J
@@ -331,20 +369,22 @@ def _unknowns(params: Params, omega, amplitude, gain, fraction):
                                        jnp.asarray(gain, dt)]), u])
 
 
-def _finish(params: Params, x, ok, J, onset, status, order) -> RotatingWave:
+def _finish(th, x, ok, J, onset, status, order) -> RotatingWave:
     """The `RotatingWave` of a converged root x (NaN where `status` is not "spiral"):
-    the implicit-function derivative, the amplitudes, the co-rotating stability."""
+    the implicit-function derivative (in both the parameters and the segment lengths of
+    ``th``), the amplitudes, the co-rotating stability."""
+    params = th[0]
     dt = x.dtype
     k = x.shape[0]
-    const = jax.tree_util.tree_map(jax.lax.stop_gradient, params)
+    const = jax.tree_util.tree_map(jax.lax.stop_gradient, th)
     x_safe = jnp.where(ok, x, _unknowns(params, 1.0, 1.0, 1.0, 0.5))
     J_safe = jnp.where(ok, J, jnp.eye(k, dtype=dt))
-    x_out = implicit_root(_wave_residual, x_safe, J_safe, params)
+    x_out = implicit_root(_wave_residual, x_safe, J_safe, th)
     residual = jnp.max(jnp.abs(_wave_residual(const, x_safe)))
     sense = jnp.sign(x_safe[0])
     omega = jnp.abs(x_out[0])
     a = x_out[2]
-    delta, F, psi, _, _ = _wave_rows(params, x_out)
+    delta, F, psi, _, _ = _wave_rows(th, x_out)
     amp = x_out[1] * _amplitude_unit(params)
     tilt = amp * _amp(psi)
     root, trivial = _wave_spectrum(const, x_safe, order)
@@ -362,14 +402,14 @@ def _finish(params: Params, x, ok, J, onset, status, order) -> RotatingWave:
         on_wall=good & (x_safe[3:] > 0), tilt_ratio=jnp.where(good, psi[0], jnp.asarray(jnp.nan, psi.dtype)))
 
 
-def _continue(p_of, x, ok, ts, iterations, tol):
-    """Natural continuation: Newton at ``p_of(t)`` for each t of `ts`, each started
+def _continue(th_of, x, ok, ts, iterations, tol):
+    """Natural continuation: Newton at ``th_of(t)`` for each t of `ts`, each started
     from the previous root."""
     k = x.shape[0]
 
     def cont(c, t):
         x, ok, _ = c
-        x, conv, J = _newton(p_of(t), x, iterations, tol)
+        x, conv, J = _newton(th_of(t), x, iterations, tol)
         return (x, ok & conv, J), None
 
     (x, ok, J), _ = jax.lax.scan(cont, (x, ok, jnp.eye(k, dtype=x.dtype)), ts)
@@ -377,10 +417,11 @@ def _continue(p_of, x, ok, ts, iterations, tol):
 
 
 @functools.partial(jax.jit, static_argnames=("steps", "iterations", "order", "clearance_steps"))
-def _wave(params: Params, eta_star, omega_star, *, steps, iterations, order, clearance_steps):
+def _wave(params: Params, seg, eta_star, omega_star, *, steps, iterations, order, clearance_steps):
     dt = jnp.result_type(float)
     m = params.n_nonideal
     const = jax.tree_util.tree_map(jax.lax.stop_gradient, params)
+    cseg = jax.lax.stop_gradient(seg)
     eta_star = jax.lax.stop_gradient(jnp.asarray(eta_star, dt))
     omega_star = jax.lax.stop_gradient(jnp.asarray(omega_star, dt))
     target = jnp.asarray(const.eta_pi, dt)
@@ -389,7 +430,7 @@ def _wave(params: Params, eta_star, omega_star, *, steps, iterations, order, cle
     ideal = const._replace_unchecked(clearance=jnp.zeros_like(R)) if m else const
 
     # the sense: which whirl the Hopf pair (ω*, a = 0) belongs to
-    at_onset = ideal._replace_unchecked(eta_pi=eta_star)
+    at_onset = (ideal._replace_unchecked(eta_pi=eta_star), cseg)
     d_fwd = jnp.linalg.det(_whirl_block(at_onset, _unknowns(ideal, omega_star, 1.0, 0.0, 1.0)))
     d_bwd = jnp.linalg.det(_whirl_block(at_onset, _unknowns(ideal, -omega_star, 1.0, 0.0, 1.0)))
     sense = jnp.where(jnp.abs(d_fwd) <= jnp.abs(d_bwd), 1.0, -1.0).astype(dt)
@@ -399,29 +440,29 @@ def _wave(params: Params, eta_star, omega_star, *, steps, iterations, order, cle
 
     # 1. the ideal stabilizers' wave, from the Hopf point down to the target ηΠ
     etas = eta_star + (target - eta_star) * jnp.arange(1, steps + 1, dtype=dt) / steps
-    x, ok, J = _continue(lambda e: ideal._replace_unchecked(eta_pi=e), x0, jnp.isfinite(eta_star), etas,
+    x, ok, J = _continue(lambda e: (ideal._replace_unchecked(eta_pi=e), cseg), x0, jnp.isfinite(eta_star), etas,
                          iterations, tol)
     negative = x[2] < 0
     # 2. the clearances opened from 0 to theirs: each stabilizer either slides round
     # its wall (started from the ideal wave's force, |δ| = R = (1 − u)/u |F|) or floats
     if clearance_steps:
-        _, F, _, _, _ = _wave_rows(ideal, x)
+        _, F, _, _, _ = _wave_rows((ideal, cseg), x)
         force = x[1] * _amplitude_unit(const) * _amp(F)
         r1 = R / clearance_steps
         u1 = jnp.where(force > 0, force / (force + jnp.where(force > 0, r1, 1.0)), 0.0)
         x = jnp.concatenate([x[:3], jnp.where(R > 0, u1, 1.0)])
         taus = jnp.arange(1, clearance_steps + 1, dtype=dt) / clearance_steps
-        x, ok, J = _continue(lambda t: const._replace_unchecked(clearance=t * R), x, ok & ~negative, taus,
-                             iterations, tol)
+        x, ok, J = _continue(lambda t: (const._replace_unchecked(clearance=t * R), cseg), x, ok & ~negative,
+                             taus, iterations, tol)
     # a wall that pulls (u > 1: c = u/(1 − u) < 0) is not a contact either
     pulls = jnp.any((R > 0) & (x[3:] >= 1)) if m else False
     status = jnp.where(~jnp.isfinite(eta_star), 1, jnp.where(target >= eta_star, 2, jnp.where(
         negative, 4, jnp.where(~ok, 3, jnp.where(pulls | (x[2] < 0), 4, 0)))))
-    return _finish(params, x, ok, J, eta_star, status, order)
+    return _finish((params, seg), x, ok, J, eta_star, status, order)
 
 
 @functools.partial(jax.jit, static_argnames=("n", "max_waves", "iterations", "order"))
-def _waves(params: Params, lo, hi, *, n, max_waves, iterations, order):
+def _waves(params: Params, seg, lo, hi, *, n, max_waves, iterations, order):
     """Every rotating wave with lo ≤ |ω| ≤ hi (both senses), at most `max_waves`.
 
     For fixed ω the gauge enters D₊(iω; a) only through the tilt law's factor κ =
@@ -434,18 +475,19 @@ def _waves(params: Params, lo, hi, *, n, max_waves, iterations, order):
     of a(ω))."""
     dt = jnp.result_type(float)
     const = jax.tree_util.tree_map(jax.lax.stop_gradient, params)
+    cseg = jax.lax.stop_gradient(seg)
     lo = jax.lax.stop_gradient(jnp.asarray(lo, dt))
     hi = jax.lax.stop_gradient(jnp.asarray(hi, dt))
     iso = _iso(const)
-    law0 = _law_matrix(iso, "ideal", 0.0, None, gauge_gain=jnp.zeros((), dt))
-    law1 = _law_matrix(iso, "ideal", 0.0, None, gauge_gain=jnp.ones((), dt))
+    law0 = _law_matrix(iso, "ideal", 0.0, None, cseg, gauge_gain=jnp.zeros((), dt))
+    law1 = _law_matrix(iso, "ideal", 0.0, None, cseg, gauge_gain=jnp.ones((), dt))
     k0 = const.eta_pi * jnp.exp(-1j * const.walk)
     half = lo + (hi - lo) * jnp.arange(n, dtype=dt) / (n - 1)
     grid = jnp.stack([-half, half])  # (2, n): backward then forward whirl, |ω| increasing
 
     def gain(om):
-        d0 = jnp.linalg.det(_block_of(law0, const.segments, om))
-        d1 = jnp.linalg.det(_block_of(law1, const.segments, om))
+        d0 = jnp.linalg.det(_block_of(law0, cseg, om))
+        d1 = jnp.linalg.det(_block_of(law1, cseg, om))
         B = (d0 - d1) / (1 / k0 - 1 / (k0 + 1))
         A = d0 - B / k0
         return -B / A - k0
@@ -466,11 +508,11 @@ def _waves(params: Params, lo, hi, *, n, max_waves, iterations, order):
 
     def start(om, a):
         x0 = _unknowns(ideal, om, 1.0, a, 1.0)
-        return x0.at[1].set(1 / _amp(_wave_rows(ideal, x0)[2]))
+        return x0.at[1].set(1 / _amp(_wave_rows((ideal, cseg), x0)[2]))
 
     starts = jax.vmap(start)(om0.ravel()[idx], a0.ravel()[idx])
     tol = _tol(dt)
-    x, conv, J = jax.vmap(lambda x0: _newton(ideal, x0, iterations, tol))(starts)
+    x, conv, J = jax.vmap(lambda x0: _newton((ideal, cseg), x0, iterations, tol))(starts)
     # a pole's false bracket, or two brackets refining to one wave: keep the first
     same = jnp.abs(x[:, None, 0] - x[None, :, 0]) <= 1e-6 * (1 + jnp.abs(x[:, None, 0]))
     earlier = jnp.tril(same & (used & conv)[None, :], k=-1)
@@ -480,11 +522,11 @@ def _waves(params: Params, lo, hi, *, n, max_waves, iterations, order):
     status = jnp.where(~used | (used & conv & (dup | ~inside)), 5, jnp.where(~conv, 3, jnp.where(x[:, 2] < 0, 4, 0)))
     nan = jnp.full((), jnp.nan, dt)
     held = params._replace_unchecked(clearance=jnp.zeros_like(params.clearances())) if params.n_nonideal else params
-    return jax.vmap(lambda xk, okk, Jk, sk: _finish(held, xk, okk, Jk, nan, sk, order))(x, ok, J, status)
+    return jax.vmap(lambda xk, okk, Jk, sk: _finish((held, seg), xk, okk, Jk, nan, sk, order))(x, ok, J, status)
 
 
 def spiral_limit_cycle(params: Params, *, steps: int = 16, iterations: int = 12,
-                       onset: Any = None, order: int = 48) -> RotatingWave:
+                       onset: Any = None, order: int = 48, segments: ArrayLike | None = None) -> RotatingWave:
     """The saturated spiral born at the Hopf onset, followed down to ``params.eta_pi``.
 
     For ideal stabilizers (every non-ideal clearance 0), no gravity (``weight`` 0)
@@ -515,6 +557,10 @@ def spiral_limit_cycle(params: Params, *, steps: int = 16, iterations: int = 12,
     the ideal stabilizers' Hopf point (with floating stabilizers the straight hole
     of these BHAs is stable: the spiral coexists with it).
 
+    `segments`: the segment lengths λ as an array of `Params.segments`' shape (traced
+    or not; λ_(1) = 1), instead of the static `Params.segments`: for ``jax.grad`` or
+    ``jax.vmap`` over λ values (as `critical_eta_pi`'s `segments`).
+
     Traced values are not checked: the wave leaves gravity out whatever the weight (a
     traced clearance is continued like a concrete non-zero one).
 
@@ -527,15 +573,17 @@ def spiral_limit_cycle(params: Params, *, steps: int = 16, iterations: int = 12,
     """
     steps, iterations = _check_wave(params, steps, iterations)
     order = _check_int("order", order, 8)
+    seg = _segments(params, segments)
     if onset is None:  # the branch's start only: no derivative flows through the search
-        onset = critical_eta_pi(jax.tree_util.tree_map(jax.lax.stop_gradient, params), "ideal")
+        onset = critical_eta_pi(jax.tree_util.tree_map(jax.lax.stop_gradient, params), "ideal",
+                                segments=None if segments is None else jax.lax.stop_gradient(seg))
     hp = onset
-    return _wave(params, hp.eta_pi, hp.omega, steps=steps, iterations=iterations, order=order,
+    return _wave(params, seg, hp.eta_pi, hp.omega, steps=steps, iterations=iterations, order=order,
                  clearance_steps=_clearance_steps(params, steps))
 
 
 def spiral_branch(params: Params, fractions: Any = None, *, steps: int = 16, iterations: int = 12,
-                  order: int = 48) -> RotatingWave:
+                  order: int = 48, segments: ArrayLike | None = None) -> RotatingWave:
     """The rotating-wave branch at ηΠ = `fractions` × ηΠ* (default 24 values from 0.3
     to 0.99): one onset search, then `spiral_limit_cycle` vmapped over ηΠ. Returns a
     `RotatingWave` whose fields have one value per fraction (`eta_pi` the ηΠ values),
@@ -545,14 +593,18 @@ def spiral_branch(params: Params, fractions: Any = None, *, steps: int = 16, ite
         raise ValueError(f"fractions must be a non-empty 1-D array of positive numbers, got {fr!r}")
     _check_wave(params, steps, iterations)
     order = _check_int("order", order, 8)
-    hp = critical_eta_pi(jax.tree_util.tree_map(jax.lax.stop_gradient, params), "ideal")
+    seg = _segments(params, segments)
+    hp = critical_eta_pi(jax.tree_util.tree_map(jax.lax.stop_gradient, params), "ideal",
+                         segments=None if segments is None else jax.lax.stop_gradient(seg))
     etas = jnp.asarray(fr, dtype=jnp.result_type(float)) * hp.eta_pi
     return jax.vmap(lambda e: spiral_limit_cycle(params._replace_unchecked(eta_pi=e), steps=steps,
-                                                 iterations=iterations, onset=hp, order=order))(etas)
+                                                 iterations=iterations, onset=hp, order=order,
+                                                 segments=None if segments is None else seg))(etas)
 
 
 def rotating_waves(params: Params, omega_range: tuple[float, float] = (0.2, 40.0), *, n: int = 800,
-                   max_waves: int = 8, iterations: int = 12, order: int = 48) -> RotatingWave:
+                   max_waves: int = 8, iterations: int = 12, order: int = 48,
+                   segments: ArrayLike | None = None) -> RotatingWave:
     """Every saturated spiral at ``params.eta_pi`` whose frequency |ω| lies in
     `omega_range` (per ℓ1), in both rotation senses: several coexist, and
     `spiral_limit_cycle` follows only the one born at the onset.
@@ -582,7 +634,17 @@ def rotating_waves(params: Params, omega_range: tuple[float, float] = (0.2, 40.0
     lo, hi = (float(v) for v in omega_range)
     if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo < hi):
         raise ValueError(f"omega_range must be (lo, hi) with 0 < lo < hi, finite, got {omega_range!r}")
-    return _waves(params, lo, hi, n=n, max_waves=max_waves, iterations=iterations, order=order)
+    return _waves(params, _segments(params, segments), lo, hi, n=n, max_waves=max_waves, iterations=iterations,
+                  order=order)
+
+
+def _segments(params: Params, segments):
+    """The segment lengths the wave uses: `params`' (a constant), or a traced/array
+    override of the same shape (for derivatives and vmaps over λ values), checked
+    like the stability functions' `segments`."""
+    if segments is None:
+        return jnp.asarray(params.segments, jnp.result_type(float))
+    return _segment_values(params, segments, "ideal")
 
 
 def _clearance_steps(params: Params, steps):

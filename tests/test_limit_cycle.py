@@ -91,8 +91,14 @@ def settled(waves):
     return {name: _measured(p, 50, float(w.pitch)) for name, (p, _, w) in waves.items()}
 
 
+@pytest.fixture(scope="module")
+def settled25(waves):
+    """Per case: the same at 25 steps per ℓ1 (for the h → 0 limit)."""
+    return {name: _measured(p, 25, float(w.pitch)) for name, (p, _, w) in waves.items()}
+
+
 @pytest.mark.parametrize("name", sorted(CASES))
-def test_rotating_wave_is_the_cycle_simulate_settles_on(name, waves, settled):
+def test_rotating_wave_is_the_cycle_simulate_settles_on(name, waves, settled, settled25):
     p, _, wave = waves[name]
     assert wave.status_name() == "spiral" and bool(wave.converged)
     assert float(wave.gauge_gain) > 0 and float(wave.residual) < 1e-10
@@ -112,12 +118,19 @@ def test_rotating_wave_is_the_cycle_simulate_settles_on(name, waves, settled):
     np.testing.assert_allclose(float(wave.omega), om, rtol=1e-14)
     np.testing.assert_allclose(float(wave.curvature_amplitude), om * float(wave.direction_amplitude), rtol=1e-14)
     np.testing.assert_allclose(float(wave.spiral_radius), float(wave.direction_amplitude) / om, rtol=1e-14)
-    if name == "n2":
-        # h → 0: the error of the 25-step run is 2³ = 8 times that of the 50-step one
-        # (measured 8.1), so the wave is the limit, not a nearby number
-        e25 = abs(_measured(p, 25, float(wave.pitch))["pitch"] / float(wave.pitch) - 1)
-        e50 = abs(sim["pitch"] / float(wave.pitch) - 1)
-        assert 6.0 < e25 / e50 < 10.0, (e25, e50)
+    # h → 0: the error of the 25-step run is 2³ = 8 times that of the 50-step one
+    # (measured 8.1 and 8.2), so the wave is the limit, not a nearby number; the
+    # Richardson extrapolation (8 x₅₀ − x₂₅)/7 of the runs is the wave to 1e-5 or
+    # better (measured: pitch 6e-8 and 1.1e-7, radius 3e-7 and 4.6e-7, gauge force
+    # 1.8e-6 and 1.9e-6)
+    coarse = settled25[name]
+    e25 = abs(coarse["pitch"] / float(wave.pitch) - 1)
+    e50 = abs(sim["pitch"] / float(wave.pitch) - 1)
+    assert 6.0 < e25 / e50 < 10.0, (e25, e50)
+    rich = {f: (8 * np.mean(sim[f]) - np.mean(coarse[f])) / 7 for f in ("pitch", "radius", "gauge")}
+    np.testing.assert_allclose(rich["pitch"], float(wave.pitch), rtol=1e-6)
+    np.testing.assert_allclose(rich["radius"], float(wave.direction_amplitude), rtol=3e-6)
+    np.testing.assert_allclose(rich["gauge"], float(wave.gauge_force), rtol=1e-5)
 
 
 @pytest.mark.parametrize("name", sorted(CASES))
@@ -215,6 +228,21 @@ def test_gradients_match_finite_differences(waves):
     fd = np.stack([(np.asarray(f(x0.at[k].add(e))) - np.asarray(f(x0.at[k].add(-e)))) / (2 * e) for k in range(3)],
                   axis=1)
     np.testing.assert_allclose(J, fd, rtol=1e-6, atol=1e-12)
+    # λ2 (the `segments` override, traced), against central differences of Params
+    # rebuilt with the static segments (its own onset search at each)
+    g = jax.grad(lambda l2: bpm.spiral_limit_cycle(p, segments=jnp.stack([1.0, l2])).pitch)(1.0)
+    pl = lambda l2: float(bpm.spiral_limit_cycle(p.replace(segments=(1.0, l2))).pitch)
+    np.testing.assert_allclose(float(g), (pl(1.0 + e) - pl(1.0 - e)) / (2 * e), rtol=1e-6)
+    np.testing.assert_allclose(float(bpm.spiral_limit_cycle(p, segments=jnp.asarray([1.0, 1.0])).pitch),
+                               float(waves["n2"][2].pitch), rtol=1e-12)
+    np.testing.assert_allclose(pl(1.0 + e), float(bpm.spiral_limit_cycle(p, segments=jnp.asarray([1.0, 1.0 + e])).pitch),
+                               rtol=1e-12)
+    # vmapped over λ2 values (each with its own onset search): the single calls
+    l2 = jnp.asarray([0.9, 1.1])
+    vm = jax.vmap(lambda v: bpm.spiral_limit_cycle(p, segments=jnp.stack([1.0, v])).pitch)(l2)
+    for k in range(2):
+        one = bpm.spiral_limit_cycle(p, segments=jnp.stack([1.0, l2[k]]))
+        np.testing.assert_allclose(float(vm[k]), float(one.pitch), rtol=1e-12)
 
 
 def test_branch_is_the_vmapped_wave_and_no_recompile(waves):
@@ -391,6 +419,19 @@ def test_nonideal_waves_scale_with_clearance_and_tilt_limit(nonideal):
     p, hp, w = nonideal["n4_float"]
     looser = bpm.spiral_limit_cycle(p.replace(clearance=p.clearance.at[2].set(5e-3)), onset=hp)
     np.testing.assert_allclose(float(looser.pitch), float(w.pitch), rtol=1e-10)
+
+
+def test_row_compliance_is_the_rollouts(nonideal):
+    # the co-rotating linearisation's contact compliance (for a traced λ) is the
+    # rollout's static one (`static_contact`) at the static segments
+    from bpm_jax._limit_cycle import _row_compliance
+    from bpm_jax._step import static_contact
+
+    for name in NONIDEAL:
+        p = nonideal[name][0]
+        C = _row_compliance((p, jnp.asarray(p.segments)))
+        np.testing.assert_allclose(np.asarray(C), np.asarray(static_contact(p, jnp.float64, True)[0]), rtol=1e-12,
+                                   atol=1e-15)
 
 
 def test_nonideal_gradients_match_finite_differences(nonideal):
