@@ -23,8 +23,9 @@ __all__ = ["implicit_root"]
 def implicit_root(residual, x, jac, theta):
     """The root `x` of ``residual(theta, x) = 0`` (found by the caller on constants),
     with its implicit-function tangent in `theta` (a pytree); `jac` is
-    ``∂residual/∂x`` at (or one converged step before) the root. `residual` must be
-    a pure function of its arguments (no closed-over tracers)."""
+    ``∂residual/∂x`` at (or one converged step before) the root, or ``None``: then it
+    is formed (`jax.jacfwd`) only when the result is differentiated. `residual` must
+    be a pure function of its arguments (no closed-over tracers)."""
     del residual, jac, theta
     return x
 
@@ -33,6 +34,9 @@ def implicit_root(residual, x, jac, theta):
 def _implicit_root_jvp(residual, primals, tangents):
     x, jac, theta = primals
     dtheta = tangents[2]
-    x, jac = jax.lax.stop_gradient(x), jax.lax.stop_gradient(jac)
+    x = jax.lax.stop_gradient(x)
+    if jac is None:
+        jac = jax.jacfwd(lambda z: residual(jax.lax.stop_gradient(theta), z))(x)
+    jac = jax.lax.stop_gradient(jac)
     _, dr = jax.jvp(lambda th: residual(th, x), (theta,), (dtheta,))
     return x, -jnp.linalg.solve(jac, dr)

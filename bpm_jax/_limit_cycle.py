@@ -157,9 +157,23 @@ def _amplitude_unit(params: Params):
     return jnp.asarray(params.tilt_limit, jnp.result_type(float))
 
 
-def _law_of(th, x):
+def _law_and_rows(th, x):
+    """The wave's linear law as one real matrix (`_law_matrix`'s (4, 2n + 2) rows,
+    then the contact rows δ, F, ψ, F_g: (4m + 4) more), from one trace of the law."""
     params, seg = th
-    return _law_matrix(_iso(params), "ideal", 0.0, None, seg, gauge_gain=x[2], wall_fraction=x[3:])
+    n = params.n_stabilizers
+    dt = jnp.result_type(float)
+
+    def f(z):
+        rate, direction, rows = _linear_law(_iso(params), z[:2 * n].reshape(n, 2), z[2 * n:], "ideal", 0.0, None,
+                                            seg, gauge_gain=x[2], wall_fraction=x[3:], with_rows=True)
+        return jnp.concatenate([rate, direction] + [r.ravel() for r in rows])
+
+    return jax.jacfwd(f)(jnp.zeros(2 * n + 2, dt))
+
+
+def _law_of(th, x):
+    return _law_and_rows(th, x)[:4]
 
 
 def _block_of(law, segments, omega):
@@ -169,13 +183,15 @@ def _block_of(law, segments, omega):
     return E.conj().T @ D @ E
 
 
-def _whirl_block(th, x):
+def _whirl_block(th, x, M=None):
     """``e₊ᴴ Δ(iω; a, u) e₊`` (2 × 2 complex, on the forward-whirl components (V, W) of
-    the hole and bit directions), ω = x[0] signed (ω < 0: the backward whirl).
+    the hole and bit directions), ω = x[0] signed (ω < 0: the backward whirl); `M`:
+    `_law_and_rows` at x, if already formed.
 
     ``th = (params, segments)``: the parameters and the segment lengths (a traced
     array for derivatives and vmaps over λ values, `Params.segments` is static)."""
-    return _block_of(_law_of(th, x), th[1], x[0])
+    M = _law_and_rows(th, x) if M is None else M
+    return _block_of(M[:4], th[1], x[0])
 
 
 def _null_vector(B):
@@ -198,36 +214,34 @@ def _amp(z):
     return _safe_abs(z) / np.sqrt(2)
 
 
-def _wave_rows(th, x):
+def _wave_rows(th, x, B=None, M=None):
     """The wave's contact rows per unit forward-whirl hole direction V = 1, as complex
     2-vectors (times ``e^{iωξ}``, real part): stabilizer offsets δ (m, 2), wall forces
     F (m, 2), tilt ψ (2,) and gauge row force F_g (2,); and the hole direction (2,)."""
     params, seg = th
-    B = _whirl_block(th, x)
+    M = _law_and_rows(th, x) if M is None else M
+    B = _whirl_block(th, x, M) if B is None else B
     V, W = _null_vector(B)
-    n = params.n_stabilizers
     dt = jnp.result_type(float)
     sk = jnp.concatenate([jnp.zeros(1, dt), jnp.cumsum(seg)])
     s = 1j * x[0]
     phi = (jnp.exp(-s * sk[:-1]) - jnp.exp(-s * sk[1:])) / (s * seg)  # chord means of e^{sξ}
     e = jnp.asarray(_E_PLUS[:2, 0] * np.sqrt(2), complex)  # (1, −i): |Re(e e^{iωξ})| = 1
-    law = lambda z: _linear_law(_iso(params), z[:2 * n].reshape(n, 2), z[2 * n:], "ideal", 0.0, None, seg,
-                                gauge_gain=x[2], wall_fraction=x[3:], with_rows=True)[2]
     z = jnp.concatenate([(phi[:, None] * e[None, :]).ravel(), (W / V) * e])
-    # the rows are linear in (chords, w): evaluate the real map on the complex input
-    M = jax.jacfwd(lambda y: jnp.concatenate([r.ravel() for r in law(y)]))(jnp.zeros(2 * n + 2, dt))
-    r = M @ z
+    # the rows are linear in (chords, w) with real coefficients: the real matrix
+    # applied to the complex input is the map's complex extension
+    r = M[4:] @ z
     m = params.n_nonideal
     return r[:2 * m].reshape(m, 2), r[2 * m:4 * m].reshape(m, 2), r[4 * m:4 * m + 2], r[4 * m + 2:], e
 
 
-def _slack_and_gain(th, x):
+def _slack_and_gain(th, x, rows):
     """Per contact row (the gauge, then the non-ideal stabilizers): the gain (a/|ηΠ|,
     u_j), the slack ``1 − amplitude/limit``, and whether the row has a limit
-    (clearance 0 holds the stabilizer: u = 1)."""
+    (clearance 0 holds the stabilizer: u = 1); `rows` are `_wave_rows`'."""
     params = th[0]
     dt = jnp.result_type(float)
-    delta, _, psi, _, _ = _wave_rows(th, x)
+    delta, _, psi, _, _ = rows
     amp = x[1] * _amplitude_unit(params)  # the hole direction's amplitude |Θ0 − axis|
     limit_g = jnp.asarray(params.tilt_limit, dt)
     R = params.clearances().astype(dt)
@@ -243,8 +257,15 @@ def _wave_residual(th, x):
     """det Δ₊(iω; a, u) = 0 (two real equations), and per contact row the
     complementarity of its gain and slack, ``min(gain, slack) = 0`` (at a tie the
     slack: the row is taken to touch), or ``u = 1`` for a row without clearance."""
-    d = jnp.linalg.det(_whirl_block(th, x))
-    gain, slack, has = _slack_and_gain(th, x)
+    M = _law_and_rows(th, x)
+    B = _whirl_block(th, x, M)
+    return _residual_of(th, x, B, _wave_rows(th, x, B, M))
+
+
+def _residual_of(th, x, B, rows):
+    """`_wave_residual` from the block and the rows already computed at x."""
+    d = jnp.linalg.det(B)
+    gain, slack, has = _slack_and_gain(th, x, rows)
     ncp = jnp.where(gain < slack, gain, slack)
     # the gauge is held saturated (a of either sign, checked after) while every
     # stabilizer is held at the centre: the ideal branch of `_wave`'s first stage
@@ -258,10 +279,11 @@ def _rotation(angle):
     return jnp.stack([jnp.stack([c, -s], -1), jnp.stack([s, c], -1)], -2)
 
 
-def _wave_state(th, x):
+def _wave_state(th, x, rows):
     """The wave's contact rows at ξ = 0 in the lab frame, real (mt, 2): their offsets
-    (δ, then ψ) and row forces (F, then F_g), at the wave's amplitude."""
-    delta, F, psi, Fg, _ = _wave_rows(th, x)
+    (δ, then ψ) and row forces (F, then F_g), at the wave's amplitude (`rows`:
+    `_wave_rows`' at x)."""
+    delta, F, psi, Fg, _ = rows
     amp = x[1] * _amplitude_unit(th[0])
     off = jnp.concatenate([delta, psi[None]], axis=0)
     force = jnp.concatenate([F, Fg[None]], axis=0)
@@ -286,7 +308,7 @@ def _row_compliance(th):
     return jax.jacfwd(offsets)(jnp.zeros((m + 1, 2), dt)).transpose(0, 2, 1, 3)
 
 
-def _corotating_generator(th, x, order):
+def _corotating_generator(th, x, order, rows):
     """The pseudospectral generator of the wave's linearisation in the co-rotating frame.
 
     Write each lateral pair of the lab-frame perturbation as ``R(ωξ) y(ξ)``. The
@@ -301,7 +323,7 @@ def _corotating_generator(th, x, order):
     params, seg = th
     dt = jnp.result_type(float)
     omega = x[0]
-    off, F = _wave_state(th, x)
+    off, F = _wave_state(th, x, rows)
     C = _row_compliance(th)
     walls = param_walls(params, dt).append(gauge_radius(params.tilt_limit, dt))
     q = off - jnp.einsum("ijab,jb->ia", C, F)
@@ -317,7 +339,7 @@ def _corotating_generator(th, x, order):
     return _generator_of(A, seg, order)
 
 
-def _wave_spectrum(th, x, order):
+def _wave_spectrum(th, x, order, rows):
     """Rightmost non-trivial root of the co-rotating linearisation, and the largest
     distance of the structural roots from their exact values.
 
@@ -326,7 +348,7 @@ def _wave_spectrum(th, x, order):
     hole and the integral's constant, the lab frame's double root s = 0 seen from the
     rotating frame). They are removed by nearest match before taking the rightmost."""
     omega = x[0]
-    ev = jnp.linalg.eigvals(_corotating_generator(th, x, order))
+    ev = jnp.linalg.eigvals(_corotating_generator(th, x, order, rows))
     taken = jnp.zeros(ev.shape, bool)
     worst = jnp.zeros((), ev.real.dtype)
     for target in (0.0, 1.0, 1.0, -1.0, -1.0):
@@ -338,16 +360,32 @@ def _wave_spectrum(th, x, order):
     return ev[jnp.argmax(re)], worst
 
 
-def _newton(th, x, iterations, tol):
-    """Newton's method on the wave residual from `x` (semismooth on the contact rows'
-    complementarity), on constants: the root, whether it converged, and the Jacobian
-    there."""
+def _saturated_residual(th, y):
+    """The wave residual of ideal stabilizers (u = 1) and a saturated gauge on the
+    unknowns ``y = (ω, a)`` alone: det Δ₊(iω; a) = 0 (the amplitude follows from
+    |ψ| = ψ*, `_saturated`). The first continuation's system, smaller to trace and
+    compile than `_wave_residual`'s, whose root it is."""
+    d = jnp.linalg.det(_whirl_block(th, _unknowns(th[0], y[0], 1.0, y[1], 1.0)))
+    return jnp.stack([d.real, d.imag])
+
+
+def _saturated(th, y):
+    """The full unknowns x of the saturated wave ``y = (ω, a)``: Â from |ψ| = ψ*."""
+    x = _unknowns(th[0], y[0], 1.0, y[1], 1.0)
+    return x.at[1].set(1 / _amp(_wave_rows(th, x)[2]))
+
+
+def _newton(th, x, iterations, tol, residual=None):
+    """Newton's method on the wave residual (default `_wave_residual`, semismooth on the
+    contact rows' complementarity) from `x`, on constants: the root, whether it
+    converged, and the Jacobian there."""
+    residual = _wave_residual if residual is None else residual
     dt = x.dtype
     k = x.shape[0]
 
     def body(_, c):
         x, step, J = c
-        J, r = jax.jacfwd(lambda z: (lambda v: (v, v))(_wave_residual(th, z)), has_aux=True)(x)
+        J, r = jax.jacfwd(lambda z: (lambda v: (v, v))(residual(th, z)), has_aux=True)(x)
         step = jnp.linalg.solve(J, r)
         ok = jnp.all(jnp.isfinite(step))
         return jnp.where(ok, x - step, x), jnp.where(ok, step, jnp.inf), J
@@ -378,16 +416,20 @@ def _finish(th, x, ok, J, onset, status, order) -> RotatingWave:
     k = x.shape[0]
     const = jax.tree_util.tree_map(jax.lax.stop_gradient, th)
     x_safe = jnp.where(ok, x, _unknowns(params, 1.0, 1.0, 1.0, 0.5))
-    J_safe = jnp.where(ok, J, jnp.eye(k, dtype=dt))
+    J_safe = None if J is None else jnp.where(ok, J, jnp.eye(k, dtype=dt))
     x_out = implicit_root(_wave_residual, x_safe, J_safe, th)
-    residual = jnp.max(jnp.abs(_wave_residual(const, x_safe)))
+    M = _law_and_rows(th, x_out)
+    B = _whirl_block(th, x_out, M)
+    rows = _wave_rows(th, x_out, B, M)
+    const_rows = jax.tree_util.tree_map(jax.lax.stop_gradient, rows)
+    residual = jnp.max(jnp.abs(_residual_of(const, x_safe, jax.lax.stop_gradient(B), const_rows)))
     sense = jnp.sign(x_safe[0])
     omega = jnp.abs(x_out[0])
     a = x_out[2]
-    delta, F, psi, _, _ = _wave_rows(th, x_out)
+    delta, F, psi, _, _ = rows
     amp = x_out[1] * _amplitude_unit(params)
     tilt = amp * _amp(psi)
-    root, trivial = _wave_spectrum(const, x_safe, order)
+    root, trivial = _wave_spectrum(const, x_safe, order, const_rows)
     good = status == 0
     nan = jnp.asarray(jnp.nan, dt)
     pick = lambda v: jnp.where(good, v, nan)
@@ -402,14 +444,14 @@ def _finish(th, x, ok, J, onset, status, order) -> RotatingWave:
         on_wall=good & (x_safe[3:] > 0), tilt_ratio=jnp.where(good, psi[0], jnp.asarray(jnp.nan, psi.dtype)))
 
 
-def _continue(th_of, x, ok, ts, iterations, tol):
+def _continue(th_of, x, ok, ts, iterations, tol, residual=None):
     """Natural continuation: Newton at ``th_of(t)`` for each t of `ts`, each started
     from the previous root."""
     k = x.shape[0]
 
     def cont(c, t):
         x, ok, _ = c
-        x, conv, J = _newton(th_of(t), x, iterations, tol)
+        x, conv, J = _newton(th_of(t), x, iterations, tol, residual)
         return (x, ok & conv, J), None
 
     (x, ok, J), _ = jax.lax.scan(cont, (x, ok, jnp.eye(k, dtype=x.dtype)), ts)
@@ -431,17 +473,18 @@ def _wave(params: Params, seg, eta_star, omega_star, *, steps, iterations, order
 
     # the sense: which whirl the Hopf pair (ω*, a = 0) belongs to
     at_onset = (ideal._replace_unchecked(eta_pi=eta_star), cseg)
-    d_fwd = jnp.linalg.det(_whirl_block(at_onset, _unknowns(ideal, omega_star, 1.0, 0.0, 1.0)))
-    d_bwd = jnp.linalg.det(_whirl_block(at_onset, _unknowns(ideal, -omega_star, 1.0, 0.0, 1.0)))
+    law = _law_of(at_onset, _unknowns(ideal, omega_star, 1.0, 0.0, 1.0))
+    d_fwd = jnp.linalg.det(_block_of(law, cseg, omega_star))
+    d_bwd = jnp.linalg.det(_block_of(law, cseg, -omega_star))
     sense = jnp.where(jnp.abs(d_fwd) <= jnp.abs(d_bwd), 1.0, -1.0).astype(dt)
-    x0 = _unknowns(ideal, sense * omega_star, 1.0, 0.0, 1.0)
-    _, _, psi0, _, _ = _wave_rows(at_onset, x0)
-    x0 = x0.at[1].set(1 / _amp(psi0))  # |ψ| = ψ* at the onset's shape
+    y0 = jnp.stack([sense * omega_star, jnp.zeros((), dt)])
 
-    # 1. the ideal stabilizers' wave, from the Hopf point down to the target ηΠ
+    # 1. the ideal stabilizers' wave, from the Hopf point down to the target ηΠ (on
+    # (ω, a): the gauge saturated, the stabilizers held)
     etas = eta_star + (target - eta_star) * jnp.arange(1, steps + 1, dtype=dt) / steps
-    x, ok, J = _continue(lambda e: (ideal._replace_unchecked(eta_pi=e), cseg), x0, jnp.isfinite(eta_star), etas,
-                         iterations, tol)
+    y, ok, _ = _continue(lambda e: (ideal._replace_unchecked(eta_pi=e), cseg), y0, jnp.isfinite(eta_star), etas,
+                         iterations, tol, _saturated_residual)
+    x = _saturated((ideal, cseg), y)
     negative = x[2] < 0
     # 2. the clearances opened from 0 to theirs: each stabilizer either slides round
     # its wall (started from the ideal wave's force, |δ| = R = (1 − u)/u |F|) or floats
@@ -454,6 +497,8 @@ def _wave(params: Params, seg, eta_star, omega_star, *, steps, iterations, order
         taus = jnp.arange(1, clearance_steps + 1, dtype=dt) / clearance_steps
         x, ok, J = _continue(lambda t: (const._replace_unchecked(clearance=t * R), cseg), x, ok & ~negative,
                              taus, iterations, tol)
+    else:  # the full system's Jacobian is formed only if the wave is differentiated
+        J = None
     # a wall that pulls (u > 1: c = u/(1 − u) < 0) is not a contact either
     pulls = jnp.any((R > 0) & (x[3:] >= 1)) if m else False
     status = jnp.where(~jnp.isfinite(eta_star), 1, jnp.where(target >= eta_star, 2, jnp.where(
