@@ -253,13 +253,13 @@ def _linear_law(params, chords, w, contact, inclination, tangent, segments=None,
     f_rss = zr if rss_force is None else rss_force
     free = bha_statics(segments, g, f_rss, params.rss_position, load, zf)
     f_gauge = zr
-    if contact == "ideal" and m and wall_fraction is not None:
+    if contact == "ideal" and m:
         C = jnp.asarray(contact_compliance(segments), dtype=dt)
-        u = jnp.asarray(wall_fraction, dt)
-        fc = jnp.linalg.solve((1 - u)[:, None] * jnp.eye(m, dtype=dt) + u[:, None] * C, -u[:, None] * free.deflection)
-    elif contact == "ideal" and m:
-        C = jnp.asarray(contact_compliance(segments), dtype=dt)
-        fc = -jnp.linalg.solve(C, free.deflection)
+        if wall_fraction is None:  # held at the centre
+            fc = -jnp.linalg.solve(C, free.deflection)
+        else:
+            u = jnp.asarray(wall_fraction, dt)
+            fc = jnp.linalg.solve((1 - u)[:, None] * jnp.eye(m, dtype=dt) + u[:, None] * C, -u[:, None] * free.deflection)
     elif contact == "steady" and tangent.shape[0]:
         q = free.deflection
         if tangent.shape[0] > m:  # the gauge row: the free tilt ψ = θ0 − Θ0
