@@ -57,6 +57,7 @@ from ._stability import (
     critical_eta_pi,
 )
 from ._step import _solve_walls, gauge_radius, param_walls
+from .contact._linalg import safe_norm
 
 if TYPE_CHECKING:  # annotations only (`bpm_jax._typing`)
     from ._typing import ArrayLike
@@ -152,6 +153,11 @@ def _iso(params: Params) -> Params:
 # reaction −u/(1 − u) δ).
 
 
+def _held(params: Params) -> Params:
+    """`params` with every stabilizer held at the centre (clearances 0): the ideal wave."""
+    return params._replace_unchecked(clearance=jnp.zeros_like(params.clearances())) if params.n_nonideal else params
+
+
 def _amplitude_unit(params: Params):
     """The scale of Â: the tilt limit (every wave here has one)."""
     return jnp.asarray(params.tilt_limit, jnp.result_type(float))
@@ -202,16 +208,10 @@ def _null_vector(B):
     return jnp.where(use0, r0, r1)
 
 
-def _safe_abs(z):
-    """|z| of complex entries summed over the last axis, with a finite derivative at 0."""
-    sq = jnp.sum(z.real ** 2 + z.imag ** 2, axis=-1)
-    pos = sq > 0
-    return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
-
-
 def _amp(z):
-    """Amplitude |Re(z e^{iωξ})| of a forward-whirl row z = c (1, −i): |c|."""
-    return _safe_abs(z) / np.sqrt(2)
+    """Amplitude |Re(z e^{iωξ})| of a forward-whirl row z = c (1, −i): |c| (the complex
+    2-norm over √2, with a finite derivative at 0)."""
+    return safe_norm(jnp.concatenate([z.real, z.imag], axis=-1)) / np.sqrt(2)
 
 
 def _wave_rows(th, x, B=None, M=None):
@@ -469,7 +469,7 @@ def _wave(params: Params, seg, eta_star, omega_star, *, steps, iterations, order
     target = jnp.asarray(const.eta_pi, dt)
     tol = _tol(dt)
     R = const.clearances().astype(dt)
-    ideal = const._replace_unchecked(clearance=jnp.zeros_like(R)) if m else const
+    ideal = _held(const)
 
     # the sense: which whirl the Hopf pair (ω*, a = 0) belongs to
     at_onset = (ideal._replace_unchecked(eta_pi=eta_star), cseg)
@@ -549,13 +549,9 @@ def _waves(params: Params, seg, lo, hi, *, n, max_waves, iterations, order):
     order_key = jnp.where(keep, om0, jnp.inf).ravel()
     idx = jnp.argsort(order_key)[:max_waves]
     used = jnp.isfinite(order_key[idx])
-    ideal = const._replace_unchecked(clearance=jnp.zeros_like(const.clearances())) if const.n_nonideal else const
+    ideal = _held(const)
 
-    def start(om, a):
-        x0 = _unknowns(ideal, om, 1.0, a, 1.0)
-        return x0.at[1].set(1 / _amp(_wave_rows((ideal, cseg), x0)[2]))
-
-    starts = jax.vmap(start)(om0.ravel()[idx], a0.ravel()[idx])
+    starts = jax.vmap(lambda om, a: _saturated((ideal, cseg), jnp.stack([om, a])))(om0.ravel()[idx], a0.ravel()[idx])
     tol = _tol(dt)
     x, conv, J = jax.vmap(lambda x0: _newton((ideal, cseg), x0, iterations, tol))(starts)
     # a pole's false bracket, or two brackets refining to one wave: keep the first
@@ -566,8 +562,7 @@ def _waves(params: Params, seg, lo, hi, *, n, max_waves, iterations, order):
     ok = used & conv & ~dup & inside
     status = jnp.where(~used | (used & conv & (dup | ~inside)), 5, jnp.where(~conv, 3, jnp.where(x[:, 2] < 0, 4, 0)))
     nan = jnp.full((), jnp.nan, dt)
-    held = params._replace_unchecked(clearance=jnp.zeros_like(params.clearances())) if params.n_nonideal else params
-    return jax.vmap(lambda xk, okk, Jk, sk: _finish((held, seg), xk, okk, Jk, nan, sk, order))(x, ok, J, status)
+    return jax.vmap(lambda xk, okk, Jk, sk: _finish((_held(params), seg), xk, okk, Jk, nan, sk, order))(x, ok, J, status)
 
 
 def spiral_limit_cycle(params: Params, *, steps: int = 16, iterations: int = 12,
