@@ -15,6 +15,13 @@ jitted scan, measures the machine in the same run: compare latencies only within
 run, as ratios to it. The JAX persistent compilation cache is disabled in every child
 (a cold cache, as the targets demand), except in the last row, `simulate` in a process
 whose opt-in cache another process has filled.
+
+Each case runs twice: as the library compiles it (XLA:CPU's classic emitters for its
+top-level programs, `bpm_jax._compile`) and with ``XLA_FLAGS`` setting
+``xla_cpu_use_fusion_emitters=true`` (XLA's default emitters, what the library compiled
+with before). A last table times the compiled rollout itself under both emitters,
+interleaved in one process (best of 6 runs of 100 ℓ1), to show that the faster compile
+costs nothing at run time.
 """
 
 from __future__ import annotations
@@ -93,9 +100,68 @@ CHILD = PRELUDE + textwrap.dedent("""
 WARM = "simulate, warm persistent cache"
 
 
-def run_case(name: str, expr: str, cache_dir: str | None = None) -> dict:
+#: XLA_FLAGS of the comparison runs: XLA's default (MLIR) fusion emitters
+DEFAULT_EMITTERS = "--xla_cpu_use_fusion_emitters=true"
+
+RUNTIME = """
+import json, time
+import jax
+jax.config.update("jax_enable_x64", True)
+import numpy as np
+import bpm_jax as bpm
+from bpm_jax import _rollout
+from bpm_jax._compile import FUSION_OPTION
+one = _rollout._simulate
+jits = {k: jax.jit(one._fun, compiler_options=o, **one._kwargs)
+        for k, o in (("classic", {FUSION_OPTION: False}), ("default", {FUSION_OPTION: True}))}
+BHA = dict(rss_position=1 / 6, eta_pi=0.2, epsilon=0.1, weight=2.45e-3)
+cases = {"model D, one non-ideal stabilizer": bpm.Params(segments=(1.0, 1.0), clearance=1e-2, **BHA),
+         "two non-ideal stabilizers": bpm.Params(segments=(1.0, 1.0, 1.0), clearance=(1e-2, 1e-2), **BHA),
+         "tilt_limit": bpm.Params(segments=(1.0, 1.0), clearance=1e-2, tilt_limit=0.02, **BHA)}
+rss = bpm.rss_step(1.0, (2e-2, 0.0))
+rows = []
+for name, p in cases.items():
+    best, outs = {}, {}
+    for k in jits:
+        _rollout._simulate = jits[k]
+        bpm.simulate(p, rss, 100.0, 50)
+    for _ in range(6):
+        for k in jits:
+            _rollout._simulate = jits[k]
+            t = time.perf_counter()
+            outs[k] = np.asarray(jax.block_until_ready(bpm.simulate(p, rss, 100.0, 50).hole_direction))
+            best[k] = min(best.get(k, 1e9), time.perf_counter() - t)
+    rows.append(dict(name=name, classic_s=best["classic"], default_s=best["default"],
+                     max_difference=float(np.max(np.abs(outs["classic"] - outs["default"])))))
+print(json.dumps(rows))
+"""
+
+
+def run_runtime() -> list[dict]:
+    env = dict(os.environ, JAX_ENABLE_COMPILATION_CACHE="false")
+    proc = subprocess.run([sys.executable, "-c", RUNTIME], capture_output=True, text=True, env=env)
+    if proc.returncode != 0:
+        return [dict(name="run time", error=(proc.stderr.strip().splitlines() or ["failed"])[-1])]
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def runtime_table(rows: list[dict]) -> str:
+    lines = ["| rollout (ξ = 100, spu 50) | classic emitters [s] | XLA's default emitters [s] | ratio | "
+             "max difference |", "|---|---|---|---|---|"]
+    for r in rows:
+        if "error" in r:
+            lines.append(f"| {r['name']} | error: {r['error']} | | | |")
+            continue
+        lines.append(f"| {r['name']} | {r['classic_s']:.4f} | {r['default_s']:.4f} | "
+                     f"{r['classic_s'] / r['default_s']:.2f} | {r['max_difference']:.1e} |")
+    return "\n".join(lines)
+
+
+def run_case(name: str, expr: str, cache_dir: str | None = None, xla_flags: str | None = None) -> dict:
     env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_PERSISTENT_CACHE")}
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    if xla_flags is not None:
+        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + xla_flags).strip()
     if cache_dir is None:
         env["JAX_ENABLE_COMPILATION_CACHE"] = "false"
     else:
@@ -114,15 +180,17 @@ def run_case(name: str, expr: str, cache_dir: str | None = None) -> dict:
 
 def table(rows: list[dict]) -> str:
     lines = ["| call | first call, wall [s] | first call, CPU [s] | compiles | second call [s] | "
-             "recompiles on the second call | target [s] |",
-             "|---|---|---|---|---|---|---|"]
+             "recompiles on the second call | target [s] | first call with XLA's default emitters, wall [s] |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "error" in r:
-            lines.append(f"| {r['name']} | error: {r['error']} | | | | | |")
+            lines.append(f"| {r['name']} | error: {r['error']} | | | | | | |")
             continue
         tgt = "" if r["target_s"] is None else f"{r['target_s']:.0f}"
+        d = r.get("default_emitters")
+        dflt = "" if d is None else (f"error: {d['error']}" if "error" in d else f"{d['first_wall_s']:.2f}")
         lines.append(f"| {r['name']} | {r['first_wall_s']:.2f} | {r['first_cpu_s']:.2f} | {r['first_compiles']} | "
-                     f"{r['second_wall_s']:.3f} | {r['second_compiles']} | {tgt} |")
+                     f"{r['second_wall_s']:.3f} | {r['second_compiles']} | {tgt} | {dflt} |")
     return "\n".join(lines)
 
 
@@ -144,6 +212,7 @@ def main(argv=None) -> int:
     rows = []
     for name in names:
         rows.append(run_case(name, CASES[name]))
+        rows[-1]["default_emitters"] = run_case(name, CASES[name], xla_flags=DEFAULT_EMITTERS)
         print(json.dumps(rows[-1]), flush=True)
     if args.only is None or any(s in WARM for s in args.only):
         with tempfile.TemporaryDirectory() as cache:
@@ -151,6 +220,8 @@ def main(argv=None) -> int:
             rows.append(run_case(WARM, CASES["simulate"], cache))
             rows[-1]["target_s"] = None
         print(json.dumps(rows[-1]), flush=True)
+    runtime = run_runtime()
+    print(json.dumps(runtime), flush=True)
     import jax
 
     meta = dict(date=datetime.date.today().isoformat(), cpu=_cpu(), cores=os.cpu_count(), python=platform.python_version(),
@@ -162,12 +233,15 @@ def main(argv=None) -> int:
         f"float64, a cold cache; load average {load_start} at the start and {meta['load_average_end']} at the end. "
         "Each call in a fresh process, the import excluded; the second call uses new parameter values and the "
         "same shapes. Compare rows of one run only (the yardstick is the machine's first call of a tiny jitted "
-        "scan).", "", table(rows), ""])
+        "scan). The last column is the same first call with "
+        f"`XLA_FLAGS={DEFAULT_EMITTERS}` (XLA's default fusion emitters), run right after it.", "", table(rows), "",
+        "Run time of the compiled rollout under both emitters, interleaved in one process (best of 6; the "
+        "ratio is classic / default):", "", runtime_table(runtime), ""])
     print(md)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "results_latency.md").write_text(md)
-    (out / "results_latency.json").write_text(json.dumps(dict(meta=meta, rows=rows), indent=1) + "\n")
+    (out / "results_latency.json").write_text(json.dumps(dict(meta=meta, rows=rows, runtime=runtime), indent=1) + "\n")
     return 0
 
 

@@ -28,6 +28,7 @@ from ._closed_loop import closed_loop_critical_eta_pi as closed_loop_critical_et
 from ._closed_loop import closed_loop_generator as closed_loop_generator
 from ._closed_loop import closed_loop_matrix as closed_loop_matrix
 from ._closed_loop import closed_loop_roots as closed_loop_roots
+from ._compile import compiler_options as compiler_options
 from ._control import Actuator as Actuator
 from ._control import Controller as Controller
 from ._control import PIDHold as PIDHold

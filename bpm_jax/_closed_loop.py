@@ -57,6 +57,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._compile import jit
 from ._control import PIDHold
 from ._implicit import implicit_root
 from ._options import _check_int
@@ -184,7 +185,7 @@ def closed_loop_matrix(params: Params, controller: PIDHold, s: ArrayLike, contac
     return _matrix_jit(params, controller, s, contact, inclination, tangent, segs)
 
 
-@functools.partial(jax.jit, static_argnames=("contact",))
+@functools.partial(jit, static_argnames=("contact",))
 def _matrix_jit(params, controller, s, contact, inclination, tangent, segs):
     dt = jnp.result_type(float)
     law = _loop_law(params, contact, inclination, tangent, segs)
@@ -203,7 +204,7 @@ def closed_loop_generator(params: Params, controller: PIDHold, contact: Contact 
     return _generator_jit(params, controller, contact, inclination, tangent, segs, _check_int("order", order, 4))
 
 
-@functools.partial(jax.jit, static_argnames=("contact", "order"))
+@functools.partial(jit, static_argnames=("contact", "order"))
 def _generator_jit(params, controller, contact, inclination, tangent, segs, order):
     dt = jnp.result_type(float)
     law = _loop_law(params, contact, inclination, tangent, segs)
@@ -224,7 +225,7 @@ def closed_loop_abscissa(params: Params, controller: PIDHold, contact: Contact =
     return _abscissa_jit(params, controller, contact, inclination, tangent, segs, _check_int("order", order, 4))[0]
 
 
-@functools.partial(jax.jit, static_argnames=("contact", "order"))
+@functools.partial(jit, static_argnames=("contact", "order"))
 def _abscissa_jit(params, controller, contact, inclination, tangent, segs, order):
     dt = jnp.result_type(float)
     law = _loop_law(params, contact, inclination, tangent, segs)
@@ -332,7 +333,7 @@ def closed_loop_roots(params: Params, controller: PIDHold, contact: Contact = "i
     return np.array(kept[:n_roots], dtype=complex)
 
 
-@functools.partial(jax.jit, static_argnames=("contact", "iterations"))
+@functools.partial(jit, static_argnames=("contact", "iterations"))
 def _newton(params, controller, starts, contact, inclination, tangent, segs, iterations):
     f = lambda s: jnp.linalg.det(_matrix_jit(params, controller, s, contact, inclination, tangent, segs))
     df = jax.grad(f, holomorphic=True)
@@ -403,7 +404,7 @@ def _abscissa_at(theta, contact, order, eta):
     return _loop_abscissa(law, params.segments, _gains(controller, law.dtype), controller.sensor.offset, order)
 
 
-@functools.partial(jax.jit, static_argnames=("contact", "n", "order", "bisections"))
+@functools.partial(jit, static_argnames=("contact", "n", "order", "bisections"))
 def _onset_jit(params, controller, inclination, eta_range, *, contact, n, order, bisections):
     theta = (params, controller, inclination)
     const = jax.tree_util.tree_map(jax.lax.stop_gradient, theta)

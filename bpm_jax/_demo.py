@@ -10,6 +10,7 @@ import jax
 import numpy as np
 
 from ._actuation import rss_step
+from ._compile import jit
 from ._params import Params
 from ._rollout import simulate
 
@@ -110,7 +111,7 @@ def run_demo(out_dir: str | os.PathLike = "bpm_out", steps_per_unit: int = 100, 
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    sim = jax.jit(lambda p, r: simulate(p, r, length, steps_per_unit))
+    sim = jit(lambda p, r: simulate(p, r, length, steps_per_unit))
     rss = rss_step(STEP_AT, STEP_FORCE)
     rows = []
     fig, axes = plt.subplots(len(ETA_PIS), 3, figsize=(13, 8.5), sharex=True)
@@ -135,7 +136,7 @@ def run_demo(out_dir: str | os.PathLike = "bpm_out", steps_per_unit: int = 100, 
 
     rows = []
     rss32 = rss_step(STEP_AT, FORCE_32)
-    sim32 = jax.jit(lambda p, r: simulate(p, r, 2 * length, steps_per_unit))
+    sim32 = jit(lambda p, r: simulate(p, r, 2 * length, steps_per_unit))
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
     for R in CLEARANCES_32:
         tr = jax.device_get(sim32(benchmark_params(ETA_PI_32, clearance=R), rss32))

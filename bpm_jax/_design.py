@@ -51,6 +51,7 @@ import numpy as np
 import optax
 
 from ._closed_loop import _check_no_kd, _essential_bound, _gains, _loop_law, _prepare, closed_loop_abscissa
+from ._compile import jit
 from ._control import Controller, PIDHold
 from ._options import DEFAULT_STEPS_PER_UNIT, _check_int
 from ._params import LEAF_NAMES, Params, _values
@@ -196,7 +197,7 @@ class TuneResult(NamedTuple):
 
 @functools.lru_cache(maxsize=16)
 def _jitted_update(tx):
-    return jax.jit(tx.update)
+    return jit(tx.update)
 
 
 def tune_gains(params: Params, controller: PIDHold,
@@ -304,7 +305,7 @@ def tune_gains(params: Params, controller: PIDHold,
     def with_gains(u):
         return dataclasses.replace(controller, **u)
 
-    vg = jax.jit(jax.value_and_grad(lambda u: jnp.asarray(f(with_gains(u)), dt)))
+    vg = jit(jax.value_and_grad(lambda u: jnp.asarray(f(with_gains(u)), dt)))
     update = _jitted_update(optimizer)
     u = project({g: jnp.asarray(getattr(controller, g), dt) for g in gains})
     state = optimizer.init(u)
@@ -459,7 +460,7 @@ def _check_cases(params, cases):
     return out, n
 
 
-@functools.partial(jax.jit, static_argnames=("length", "steps_per_unit", "window", "kinematics", "rss_frame"))
+@functools.partial(jit, static_argnames=("length", "steps_per_unit", "window", "kinematics", "rss_frame"))
 def _mc_run(params, controller, values, keys, rss, target, start, *, length, steps_per_unit, window, kinematics,
             rss_frame):
     def one(vals, key):

@@ -43,6 +43,7 @@ import numpy as np
 import optax
 
 from ._actuation import RssSchedule, rss_piecewise
+from ._compile import jit
 from ._control import Controller, check_controller
 from ._options import DEFAULT_STEPS_PER_UNIT, _check_walls, _n_steps
 from ._params import Params, _values
@@ -215,7 +216,7 @@ def _check_optimizer(optimizer):
 @functools.lru_cache(maxsize=8)
 def _lbfgs_direction(memory_size):
     tx = optax.scale_by_lbfgs(memory_size=memory_size)
-    return tx, jax.jit(tx.update)
+    return tx, jit(tx.update)
 
 
 def _minimise(vg, u0, data, optimizer, max_steps, tol):
@@ -266,7 +267,7 @@ def _minimise(vg, u0, data, optimizer, max_steps, tol):
                 break
     else:
         tx = optax.adam(5e-2) if optimizer == "adam" else optimizer
-        update = jax.jit(tx.update)
+        update = jit(tx.update)
         state = tx.init(u)
         for _ in range(int(max_steps)):
             updates, state = update(g, state, u)
@@ -395,7 +396,7 @@ def _planner(segments, length, spu, limit, sim_key):
         objective = target + data["smooth"] * jnp.sum(dF * dF)
         return objective / data["scale"], (target, objective)
 
-    return jax.jit(jax.value_and_grad(loss, has_aux=True))
+    return jit(jax.value_and_grad(loss, has_aux=True))
 
 
 def plan_rss(
@@ -626,14 +627,14 @@ def _fitter(segments, length, spu, which, shapes, sim_key):
 
     # p ≪ n_obs: forward mode gives the Jacobian (for Gauss–Newton) and the gradient
     # 2 Jᵀr from one compiled function
-    jr = jax.jit(jax.jacfwd(jac_res, has_aux=True))
+    jr = jit(jax.jacfwd(jac_res, has_aux=True))
 
     def vg(u, data):
         J, r = jr(u, data)
         value = jnp.sum(r * r)
         return (value / data["scale"], value), 2.0 * (J.T @ r) / data["scale"]
 
-    return vg, jr, jax.jit(natural), build
+    return vg, jr, jit(natural), build
 
 
 def fit_params(

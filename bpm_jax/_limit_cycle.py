@@ -43,6 +43,7 @@ import numpy as np
 
 from ._bha import bha_statics
 from ._bit import hole_direction
+from ._compile import jit
 from ._implicit import implicit_root
 from ._options import _check_int
 from ._params import Params, _values
@@ -458,7 +459,7 @@ def _continue(th_of, x, ok, ts, iterations, tol, residual=None):
     return x, ok, J
 
 
-@functools.partial(jax.jit, static_argnames=("steps", "iterations", "order", "clearance_steps"))
+@functools.partial(jit, static_argnames=("steps", "iterations", "order", "clearance_steps"))
 def _wave(params: Params, seg, eta_star, omega_star, *, steps, iterations, order, clearance_steps):
     dt = jnp.result_type(float)
     m = params.n_nonideal
@@ -506,7 +507,7 @@ def _wave(params: Params, seg, eta_star, omega_star, *, steps, iterations, order
     return _finish((params, seg), x, ok, J, eta_star, status, order)
 
 
-@functools.partial(jax.jit, static_argnames=("n", "max_waves", "iterations", "order"))
+@functools.partial(jit, static_argnames=("n", "max_waves", "iterations", "order"))
 def _waves(params: Params, seg, lo, hi, *, n, max_waves, iterations, order):
     """Every rotating wave with lo ≤ |ω| ≤ hi (both senses), at most `max_waves`.
 

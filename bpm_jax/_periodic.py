@@ -63,6 +63,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _integrator as rk
+from ._compile import jit
 from ._observers import Observer, SaveAll
 from ._options import DEFAULT_STEPS_PER_UNIT
 from ._params import Params, _values
@@ -260,7 +261,7 @@ class _Calls:
         return self.fn(p)
 
 
-@functools.partial(jax.jit, static_argnums=(0, 6, 7, 8, 9))
+@functools.partial(jit, static_argnums=(0, 6, 7, 8, 9))
 def _solve(fn, base, rss, z, tangent, smoothing, grid, M, planes, iterations):
     """Newton on ``[P(x, T; p) − x − S c, v·dx, Sᵀdx, tangent·(z − z_pred)] = 0`` for
     ``z = (x, T, p)`` from ``z_pred = z`` (`iterations` steps; a last evaluation at
@@ -317,7 +318,7 @@ def _solve(fn, base, rss, z, tangent, smoothing, grid, M, planes, iterations):
 _PHASES = 16
 
 
-@functools.partial(jax.jit, static_argnums=(6, 7, 8))
+@functools.partial(jit, static_argnums=(6, 7, 8))
 def _amplitudes(params, rss, x, T, drift, smoothing, grid, M, planes):
     """`direction_amplitude` and `tilt_amplitude` of the orbit ``(x, T)``: the swings
     (`_swing`) of Θ0 (the drift removed) and ψ sampled over one period every
@@ -409,7 +410,7 @@ def period_map(params: Params, state: ArrayLike, period: ArrayLike, *, rss: Arra
     return _jit_map(params, r, jnp.asarray(state, dtype), jnp.asarray(period, dtype), grid, M, sm)[0]
 
 
-_jit_map = jax.jit(_map, static_argnums=(4, 5))
+_jit_map = jit(_map, static_argnums=(4, 5))
 
 
 def _steps(period, h) -> int:

@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 
 from ._actuation import per_step_forces
+from ._compile import jit
 from ._control import Controller, check_controller, loop_force, loop_init, loop_record
 from ._exact import ExactTrajectory
 from ._observers import Context, Observer, SaveAll, StabilityMetrics
@@ -267,7 +268,7 @@ _ANGLES = Angles()
 _SAVE_ALL = SaveAll()
 
 
-@functools.partial(jax.jit, static_argnums=(3, 4, 5, 6, 9, 10))
+@functools.partial(jit, static_argnums=(3, 4, 5, 6, 9, 10))
 def _simulate(params, rss, start, grid, N, dtype, chunk=None, smoothing=None, profile=None, kin: Kinematics = _ANGLES,
               observer: Observer = _SAVE_ALL, controller: Controller | None = None, initial=None):
     """The one rollout: `kin`'s state and step scanned over the per-step forces, the

@@ -52,6 +52,7 @@ import numpy as np
 
 from ._bha import bha_statics, contact_compliance
 from ._bit import bit_rate, hole_direction
+from ._compile import jit
 from ._implicit import implicit_root
 from ._options import _check_int
 from ._params import LEAF_NAMES, PER_STABILIZER, Params, _values
@@ -179,7 +180,7 @@ def characteristic_matrix(params: Params, s: ArrayLike, contact: Contact = "idea
     return _characteristic_jit(params, s, contact, inclination, tangent, None if segments is None else segs)
 
 
-@functools.partial(jax.jit, static_argnames=("contact",))
+@functools.partial(jit, static_argnames=("contact",))
 def _characteristic_jit(params, s, contact, inclination, tangent, segs):
     law = _law_matrix(params, contact, inclination, tangent, segs)
     return _delta(law, params.segments if segs is None else segs, s)
@@ -292,7 +293,7 @@ def _det(params, s, contact, inclination, tangent=None, segments=None):
     return jnp.linalg.det(characteristic_matrix(params, s, contact, inclination, tangent=tangent, segments=segments))
 
 
-@functools.partial(jax.jit, static_argnums=(3, 5))
+@functools.partial(jit, static_argnums=(3, 5))
 def _newton_roots(params, starts, caps, contact, inclination, iterations, tangent):
     """Newton's method on det Δ(s) from each start, each step at most `caps` long
     (so a refinement cannot jump into a neighbouring root's basin)."""
@@ -311,7 +312,7 @@ def _newton_roots(params, starts, caps, contact, inclination, iterations, tangen
     return jax.vmap(one)(starts, caps)
 
 
-@functools.partial(jax.jit, static_argnums=(2,))
+@functools.partial(jit, static_argnums=(2,))
 def _sigma_many(params, s, contact, inclination, tangent):
     """Smallest and largest singular values of Δ at each `s`."""
 
@@ -391,7 +392,7 @@ def generator_matrix(params: Params, contact: Contact = "ideal", *, inclination:
     return _generator_jit(params, contact, inclination, tangent, None if segments is None else segs, int(order))
 
 
-@functools.partial(jax.jit, static_argnames=("contact", "order"))
+@functools.partial(jit, static_argnames=("contact", "order"))
 def _generator_jit(params, contact, inclination, tangent, segs, order):
     law = _law_matrix(params, contact, inclination, tangent, segs)
     return _generator(law, params.segments if segs is None else segs, order)
@@ -411,7 +412,7 @@ def _generator_of(A, segments, order):
     return jnp.concatenate([top, rest], axis=0)
 
 
-@functools.partial(jax.jit, static_argnames=("contact", "order"))
+@functools.partial(jit, static_argnames=("contact", "order"))
 def _spectrum(params, contact, inclination, tangent, order):
     return jnp.linalg.eigvals(generator_matrix(params, contact, inclination=inclination, tangent=tangent,
                                                order=order))
@@ -540,7 +541,7 @@ def _refine_eigenvalues(params, contact, incl, tangent, ev, iterations):
     return roots[near], res[near]
 
 
-_steady_linearisation_jit = jax.jit(_steady_linearisation)
+_steady_linearisation_jit = jit(_steady_linearisation)
 
 
 class HopfPoint(NamedTuple):
@@ -810,7 +811,7 @@ def _search(params, rss, inclination, segs, eta_range, bracket, loses, guess, st
     return h, (grid[:n], a_s[:n], w_s[:n])
 
 
-_search_jit = jax.jit(_search, static_argnames=("contact", "n", "order", "iterations"))
+_search_jit = jit(_search, static_argnames=("contact", "n", "order", "iterations"))
 
 
 def _run_search(params, rss, inclination, segs, eta_range, *, contact, n, order, iterations, bracket=None,
@@ -1088,7 +1089,7 @@ def _batched(params: Params, parameter: str, values):
     return params._replace_unchecked(**changes)
 
 
-@functools.partial(jax.jit, static_argnames=("contact", "n", "order"))
+@functools.partial(jit, static_argnames=("contact", "n", "order"))
 def _onset_curve_jit(batch, rss, inclination, eta_range, *, contact, n, order):
     dt = eta_range.dtype
 

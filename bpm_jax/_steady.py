@@ -27,6 +27,7 @@ import numpy as np
 
 from ._bha import bha_statics, contact_compliance
 from ._bit import bit_rate, hole_direction, rotate
+from ._compile import jit
 from ._implicit import implicit_root
 from ._options import _check_int
 from ._params import Params
@@ -111,7 +112,7 @@ def check_steady_options(clearance_profile=None, kinematics="angles", what="a st
                          "differs from it only at third order in the BHA's angles): use kinematics='angles'")
 
 
-@functools.partial(jax.jit, static_argnums=(3, 4, 5))
+@functools.partial(jit, static_argnums=(3, 4, 5))
 def _steady_jit(params, f, inclination, iterations, ncp_sweeps, ncp_polish, mu=None):
     dtype = f.dtype
     walls = param_walls(params, dtype).smoothed(mu)

@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._compile import jit
 from ._params import _float, _values
 
 if TYPE_CHECKING:  # annotations only (`bpm_jax._typing`)
@@ -225,7 +226,7 @@ def minimum_curvature(md: ArrayLike, inclination: ArrayLike, azimuth: ArrayLike,
                               _float(start), _float(course_length), bool(degrees))
 
 
-@functools.partial(jax.jit, static_argnums=(5,))
+@functools.partial(jit, static_argnums=(5,))
 def _minimum_curvature(md, inclination, azimuth, start, course_length, degrees):
     conv = (jnp.pi / 180.0) if degrees else 1.0
     t = angles_to_tangent(inclination * conv, azimuth * conv)
@@ -301,7 +302,7 @@ def well_path(traj: TrajectoryBase, scales: Scales | None = None, *, azimuth0_de
     return traj._centreline(_float(unit), azimuth0_deg, _float(start))
 
 
-@jax.jit
+@jit
 def _well_path(xi, d, rss_force, unit, azimuth0_deg, start):
     az0 = jnp.deg2rad(azimuth0_deg)
     t = direction_to_tangent(d, az0)
@@ -342,7 +343,7 @@ def survey_from_stations(md: ArrayLike, inclination: ArrayLike, azimuth: ArrayLi
     return _survey_from_stations(_float(md), _float(inclination), _float(azimuth), _float(start))
 
 
-@jax.jit
+@jit
 def _survey_from_stations(md, inclination, azimuth, start):
     mc = _minimum_curvature(md, inclination, azimuth, start, COURSE_LENGTH, True)
     return Survey(md, inclination, jnp.mod(azimuth, 360.0), mc.tvd, mc.north, mc.east, mc.dls)
@@ -400,7 +401,7 @@ def survey(traj: TrajectoryBase, scales: Scales, interval: ArrayLike = COURSE_LE
     return _survey(md, _float(traj.xi), direction, _float(ell), _float(az0))
 
 
-@jax.jit
+@jit
 def _survey(md, xi, d, ell, azimuth0_deg):
     xi_s = md / ell
     d_s = jnp.stack([jnp.interp(xi_s, xi, d[:, 0]), jnp.interp(xi_s, xi, d[:, 1])], axis=-1)

@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._actuation import per_step_forces
+from ._compile import jit
 from ._control import Controller, check_controller
 from ._metrics import _PER_STAB_METRICS, _PLANES, METRICS, STATUS, _columns
 from ._observers import StabilityMetrics
@@ -426,7 +427,7 @@ def _case_params(leaves, grid):
     return Params(grid.segments, **kw)  # traced under vmap: not validated (done up front)
 
 
-@functools.partial(jax.jit, static_argnums=(3, 4, 5, 6, 9, 10))
+@functools.partial(jit, static_argnums=(3, 4, 5, 6, 9, 10))
 def _chunk(leaves, forces, start, grid, N, dtype, chunk, smoothing, profile, kin, observer, controller=None):
     """One chunk of cases: `simulate`'s rollout (`_rollout._simulate`) with the
     `StabilityMetrics` observer, vmapped over the cases' leaves (and, when it is swept,

@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._compile import jit
 from ._params import Params, _float, _values
 from ._survey import COURSE_LENGTH, _angle_between, tangent_to_angles, well_path
 
@@ -757,7 +758,7 @@ def to_field(traj: TrajectoryBase, scales: Scales, azimuth0_deg: ArrayLike = 0.0
                       bit_moment=convert(f.bit_moment, "kN·m", u.moment))
 
 
-@jax.jit
+@jit
 def _to_field(traj, scales, azimuth0_deg, course_length):
     az0 = jnp.deg2rad(azimuth0_deg)
     path = well_path(traj, scales, azimuth0_deg=azimuth0_deg)

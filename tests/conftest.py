@@ -20,6 +20,11 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 # benchmarks and users keep XLA's default. Inherited by subprocesses and kernels.
 if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+# XLA:CPU's classic emitters compile this code's programs 2–3× faster than its MLIR fusion
+# emitters (`bpm_jax._compile`, which sets the same option on the library's own top-level
+# programs); here the tests' own jits, grads, kernels and subprocesses get it too.
+if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ["XLA_FLAGS"] + " --xla_cpu_use_fusion_emitters=false").strip()
 
 import jax  # noqa: E402
 

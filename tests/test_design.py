@@ -77,7 +77,9 @@ def test_robust_objective_is_the_max_over_separate_abscissas(tuned):
         sep = np.asarray([[float(bpm.closed_loop_abscissa(params(e, w), c, order=ORDER)) for w in WALKS]
                           for e in ETAS])
         np.testing.assert_allclose(np.asarray(ra.abscissa), sep, rtol=0, atol=1e-12)
-        assert float(ra.value) == np.max(sep)
+        # the objective is the max of its own abscissas (those equal the separate ones to
+        # rounding: a different program)
+        assert float(ra.value) == np.max(np.asarray(ra.abscissa))
         t = 0.05
         sm = float(bpm.robust_abscissa(params(), c, ETAS, WALKS, order=ORDER, smooth=t).value)
         np.testing.assert_allclose(sm, t * np.log(np.sum(np.exp(sep / t))), rtol=1e-12)

@@ -49,3 +49,39 @@ def test_second_call_with_new_values_does_not_compile(name):
     assert c.compiles == 0, f"{name}: {c.compiles} compiles on the second call ({c.slow})"
     # and the second call computed something else (the new value reached the program)
     assert not np.allclose(np.asarray(a), np.asarray(b), rtol=0, atol=0)
+
+
+def test_library_programs_take_the_fast_compile_option_only_at_the_top_level(monkeypatch):
+    # bpm_jax._compile: the option is chosen once; XLA_FLAGS naming it (as conftest does)
+    # leaves the choice to XLA, otherwise a top-level call compiles with it
+    from jax._src import core
+
+    from bpm_jax import _compile
+
+    assert _compile.compiler_options() == {}  # conftest's XLA_FLAGS names the option
+    monkeypatch.setenv("XLA_FLAGS", "--xla_backend_optimization_level=0")
+    _compile.compiler_options.cache_clear()
+    try:
+        assert _compile.compiler_options() == {_compile.FUSION_OPTION: False}
+        f = _compile.jit(lambda x, k: jnp.sin(x) * k, static_argnums=(1,))
+        x = jnp.linspace(0.0, 1.0, 5)
+        f.lower(x, 3).compile()  # the top-level program is the jit with the option...
+        assert f._tuned is not f._plain
+        np.testing.assert_array_equal(f(x, 3), jnp.sin(x) * 3)
+        # ...and inside the user's jit, grad and vmap the plain jit is used (JAX refuses
+        # compiler options on nested programs)
+        np.testing.assert_allclose(jax.jit(lambda y: f(y, 2))(x), 2 * jnp.sin(x))
+        np.testing.assert_allclose(jax.grad(lambda y: f(y, 2).sum())(x), 2 * jnp.cos(x))
+        np.testing.assert_allclose(jax.vmap(lambda y: f(y, 2))(x), 2 * jnp.sin(x))
+        assert isinstance(core.trace_ctx.trace, core.EvalTrace)
+        # a library entry point at the top level (now with the option) and inside a jit
+        # (without) give the same numbers
+        from bpm_jax._rollout import _simulate
+
+        monkeypatch.setattr(_simulate, "_tuned", None)
+        a = bpm.simulate(p(0.2), RSS, L, SPU).hole_direction
+        b = jax.jit(lambda e: bpm.simulate(p(e), RSS, L, SPU).hole_direction)(0.2)
+        assert _simulate._tuned is not _simulate._plain
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15)
+    finally:
+        _compile.compiler_options.cache_clear()

@@ -80,7 +80,9 @@ def test_clearance_step_along_depth_acts_only_once_the_stabilizer_reaches_it():
         before = xi < xi_w + s_k - 1e-9
         for name in ("hole_direction", "contact_force", "bit_tilt"):
             a, b = np.asarray(getattr(tr, name)), np.asarray(getattr(plain, name))
-            np.testing.assert_array_equal(a[before], b[before])
+            # the same to rounding: the two rollouts are different programs, whose float
+            # operations XLA may order differently (a few 1e-17 seen)
+            np.testing.assert_allclose(a[before], b[before], rtol=0, atol=1e-15)
             assert np.max(np.abs(a[~before] - b[~before])) > 1e-6
         # the washed-out stabilizer's wall force changes the moment it enters the zone
         j = int(np.argmax(~before))

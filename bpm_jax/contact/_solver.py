@@ -54,6 +54,7 @@ import jax
 import jax.numpy as jnp
 from jax.ad_checkpoint import checkpoint_name
 
+from .._compile import jit
 from ._linalg import matvec, safe_norm, solve_blocks, tolerance, unit
 
 #: Name of the contact solution inside the solver's tangent rule (for `jax.checkpoint` policies).
@@ -190,5 +191,5 @@ def _solve_jvp(sweeps, polish, primals, tangents):
 
 
 #: jitted entry for eager calls (compiles once per shape; inside other jits it inlines)
-solve_jit = jax.jit(solve, static_argnums=(4, 5))
-residual_jit = jax.jit(residual)
+solve_jit = jit(solve, static_argnums=(4, 5))
+residual_jit = jit(residual)
