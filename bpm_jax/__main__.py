@@ -447,11 +447,24 @@ def main(argv=None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
-    if getattr(args, "cpu_devices", 1) > 1 and "host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+    flags = os.environ.get("XLA_FLAGS")
+    if getattr(args, "cpu_devices", 1) > 1 and "host_platform_device_count" not in (flags or ""):
         # must happen before JAX starts its backend (the CLI is an application; the
-        # library itself never sets flags)
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
-                                   f" --xla_force_host_platform_device_count={args.cpu_devices}").strip()
+        # library itself never sets flags); undone when the command returns, so that a
+        # main() called in a running process (tests, notebooks) leaves no flag behind for
+        # the processes it starts later
+        os.environ["XLA_FLAGS"] = ((flags or "") + f" --xla_force_host_platform_device_count={args.cpu_devices}").strip()
+        try:
+            return _command(args)
+        finally:
+            if flags is None:
+                os.environ.pop("XLA_FLAGS", None)
+            else:
+                os.environ["XLA_FLAGS"] = flags
+    return _command(args)
+
+
+def _command(args) -> int:
     import jax
 
     if args.command == "tendency":

@@ -1,4 +1,5 @@
 import csv
+import os
 import shutil
 from pathlib import Path
 
@@ -55,7 +56,12 @@ def test_sweep_command_writes_metrics_and_map(tmp_path, capsys):
     p = _edit(tmp_path, "benchmark_step.toml", "num = 12", "num = 3")
     p.write_text(p.read_text().replace("num = 8", "num = 2").replace("length = 40.0", "length = 8.0")
                  .replace("window = 10.0", "window = 2.0"))
-    assert main(["sweep", str(p), "--out", str(tmp_path / "o"), "--quiet"]) == 0
+    flags = os.environ.get("XLA_FLAGS")
+    assert main(["sweep", str(p), "--out", str(tmp_path / "o"), "--quiet", "--cpu-devices", "2"]) == 0
+    # the device-count flag is the command's only (this process's backend is running; a
+    # flag left behind would give the processes it starts later, e.g. Dask workers, two
+    # devices)
+    assert os.environ.get("XLA_FLAGS") == flags
     out = capsys.readouterr().out
     assert "6 cases on" in out
     rows = _rows(tmp_path / "o" / "sweep.csv")

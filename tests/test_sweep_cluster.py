@@ -24,18 +24,12 @@ L, SPU = 4.0, 10
 
 
 def _equal(a, b):
-    # the same chunk program on the same cases in every process: equal to rounding. With
-    # XLA:CPU's classic emitters, clean-clone runs of the suite saw the client's and the
-    # workers' values differ by up to 4e-13 relative (contact residuals of 1e-17 by more),
-    # in full runs only, never with the file alone; the cause is not known (the workers'
-    # XLA flags and devices are the client's: checked below). Statuses and cases exactly.
+    # the same chunk program on the same cases in every process: equal bit for bit (the
+    # workers' XLA flags and devices are the client's, checked below; a worker given two
+    # CPU devices shards its chunks, a different program that agrees only to rounding)
     assert a.shape == b.shape
     for f in METRICS:
-        x, y = getattr(a, f), getattr(b, f)
-        if np.issubdtype(np.asarray(x).dtype, np.floating):
-            np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-15, err_msg=f)
-        else:
-            np.testing.assert_array_equal(x, y, err_msg=f)
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
     for k in a.cases:
         np.testing.assert_array_equal(a.cases[k], b.cases[k], err_msg=k)
 
