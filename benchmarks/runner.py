@@ -36,6 +36,8 @@ def parse(argv=None):
     ap.add_argument("--float32", action="store_true", help="run the bpm_jax cases in float32 only (x64 off)")
     ap.add_argument("--no-float32", action="store_true", help="skip the float32 rows of a float64 run")
     ap.add_argument("--long-ref", default=None, help=argparse.SUPPRESS)  # float64 long-run samples for --float32
+    ap.add_argument("--gpu", action="store_true", help="the GPU mode instead (benchmarks/gpu.py: batched and sweep "
+                    "cases on one accelerator, float32 and float64; its own options, see python3 -m benchmarks.gpu -h)")
     return ap.parse_args(argv)
 
 
@@ -92,6 +94,11 @@ def _load():
 
 
 def main(argv=None):
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if "--gpu" in argv:
+        from . import gpu
+
+        return gpu.main([a for a in argv if a != "--gpu"])
     args = parse(argv)
     import jax
 
@@ -137,8 +144,7 @@ def main(argv=None):
                         ctx.wp.setdefault(label, {})[k] = v
     info["load_average_end"] = _load()
     info["wall_s"] = round(time.perf_counter() - t_start, 1)
-    cmd = "python3 -m benchmarks" + ("" if argv is None and len(sys.argv) <= 1 else " " + " ".join(
-        shlex.quote(a) for a in (sys.argv[1:] if argv is None else argv)))
+    cmd = "python3 -m benchmarks" + "".join(" " + shlex.quote(a) for a in argv)
     result = dict(command=cmd, date=datetime.datetime.now().isoformat(timespec="seconds"), machine=info,
                   quick=args.quick, dtype=ctx.dname, rows=ctx.rows, targets=ctx.targets, checks=ctx.checks,
                   notes=ctx.notes, work_precision=ctx.wp, stability_map=getattr(ctx, "stability", None))
