@@ -296,7 +296,10 @@ def _simulate(params, rss, start, grid, N, dtype, chunk=None, smoothing=None, pr
     # step is discarded, so the compiled program holds one copy of the step (an extra
     # step after the scan would compile a second one). The latest output rides in the
     # carry (a few numbers) for the observers that store nothing per step.
-    out0 = jax.tree_util.tree_map(jnp.zeros_like, _output_shapes(kin, params, model, state0, forces[0]))
+    shapes = kin.output_shapes(params, grid, dtype)
+    if shapes is None:
+        shapes = jax.eval_shape(lambda: kin.step(params, model, state0, forces[0], False)[1])
+    out0 = jax.tree_util.tree_map(jnp.zeros_like, shapes)
     carry = _depend_on((state0, acc0, loop, out0), deps + (() if initial is None else (initial,)))
 
     def force(lp, f_ff, index):
@@ -321,32 +324,6 @@ def _simulate(params, rss, start, grid, N, dtype, chunk=None, smoothing=None, pr
     saved = jax.tree_util.tree_map(lambda a: a[:N], saved)
     f_all = applied if closed else inputs
     return observer.finalize(acc, saved, last, f_all, ctx)
-
-
-_OUTPUT_SHAPES: dict = {}
-_typeof = getattr(jax, "typeof", None) or (lambda x: jax.core.get_aval(x))  # type: ignore[attr-defined]  # older JAX
-
-
-def _output_shapes(kin: Kinematics, params, model, state, force):
-    """The shapes of `kin`'s step output (`jax.eval_shape`), remembered by the inputs'
-    structure and abstract values: the step is the costliest part of a rollout's trace,
-    and programs that differ only in their length (or a retrace after
-    `jax.clear_caches`) need not trace it a second time just for these shapes."""
-    args = (params, model, state, force)
-    leaves, tree = jax.tree_util.tree_flatten(args)
-    try:
-        key = (kin, tree, tuple(_typeof(x) for x in leaves))
-        hash(key)
-    except TypeError:  # an unhashable leaf: no memo
-        key = None
-    shapes = _OUTPUT_SHAPES.get(key) if key is not None else None
-    if shapes is None:
-        shapes = jax.eval_shape(lambda: kin.step(params, model, state, force, False)[1])
-        if key is not None:
-            if len(_OUTPUT_SHAPES) > 512:
-                _OUTPUT_SHAPES.clear()
-            _OUTPUT_SHAPES[key] = shapes
-    return shapes
 
 
 def _floating_leaves(tree):

@@ -22,7 +22,10 @@ methods, which `bpm_jax._rollout` composes into its one `lax.scan`:
 - `directions(output, start)`: the angle view ``(Θ0, ψ)`` of one step output, the
   hole direction (inclination in plane 2, azimuthal arc in plane 3, as
   `Trajectory.hole_direction`) and the bit tilt, which kinematics-independent
-  observers (`sweep`'s metrics) reduce.
+  observers (`sweep`'s metrics) reduce;
+- `output_shapes(params, grid, dtype)`: the shapes of one step output
+  (`jax.ShapeDtypeStruct` leaves), which the rollout needs before it traces the step
+  (the base class traces the step for them with `jax.eval_shape`).
 
 A new representation is a new subclass, not a new rollout.
 """
@@ -32,11 +35,12 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 
-from .._exact import _check_exact_inputs, _exact_step, assemble_exact, init_exact_state
+from .._exact import ExactStepOutput, _check_exact_inputs, _exact_step, assemble_exact, init_exact_state
 from .._options import _check_inputs
-from .._step import _step, init_state
+from .._step import StepOutput, _step, init_state
 from .._survey import tangent_to_direction
 from .._trajectory import _trajectory
 
@@ -66,6 +70,17 @@ class Kinematics:
     def directions(self, out, start):
         raise NotImplementedError  # pragma: no cover - interface
 
+    def output_shapes(self, params, grid, dtype) -> Any:
+        """``None``: the rollout takes the shapes from `jax.eval_shape` of `step` (a
+        second trace of the step; the concrete classes say them directly)."""
+        return None
+
+
+def _shapes(cls, dtype, **shapes):
+    """`cls` (an output NamedTuple) of `jax.ShapeDtypeStruct` leaves of `dtype`, each
+    ``(2,)`` (a lateral vector) unless `shapes` says otherwise."""
+    return cls(**{f: jax.ShapeDtypeStruct(shapes.get(f, (2,)), dtype) for f in cls._fields})
+
 
 @dataclasses.dataclass(frozen=True)
 class Angles(Kinematics):
@@ -90,6 +105,11 @@ class Angles(Kinematics):
 
     def directions(self, out, start):
         return out.hole_direction, out.bit_direction - out.hole_direction
+
+    def output_shapes(self, params, grid, dtype):
+        n, m = params.n_stabilizers, params.n_nonideal
+        return _shapes(StepOutput, dtype, chords=(n, 2), contact_force=(m, 2), stabilizer_offset=(m, 2),
+                       ncp_residual=())
 
 
 @dataclasses.dataclass(frozen=True)
@@ -124,6 +144,11 @@ class Exact(Kinematics):
         # the angle formulation's variables of the exact tangent (`tangent_to_direction`),
         # and the tilt P b − P T in the transported frame
         return tangent_to_direction(out.hole_tangent, jnp.asarray(start[2], out.hole_tangent.dtype)), out.bit_tilt
+
+    def output_shapes(self, params, grid, dtype):
+        n, m = params.n_stabilizers, params.n_nonideal
+        return _shapes(ExactStepOutput, dtype, hole_tangent=(3,), bit_axis=(3,), chords=(n, 3),
+                       position=(3,), frame=(3, 3), contact_force=(m, 2), stabilizer_offset=(m, 2), ncp_residual=())
 
 
 def as_kinematics(kinematics, rss_frame: str = "transported") -> Kinematics:
