@@ -2,9 +2,9 @@
 faster-compiling CPU emitters for the programs a user calls directly.
 
 The library's programs are many small fusions in nested loops (the step, its
-stages, the contact solve). XLA:CPU's default MLIR fusion emitters spend about 2–3×
-longer compiling them than its classic emitters, and the compiled programs run no
-faster (``python -m benchmarks.latency`` measures both side by side). So every
+stages, the contact solve). XLA:CPU's default MLIR fusion emitters spend longer
+compiling them than its classic emitters (2.4× the XLA compile seconds of the test
+suite), and the compiled programs run no faster (``python -m benchmarks.latency`` measures both side by side). So every
 bpm_jax entry point is jitted with `jit`: a call at the top level (not inside a
 user's `jax.jit`, `grad` or `vmap`) compiles with the option
 ``xla_cpu_use_fusion_emitters=False``, which only XLA:CPU reads. JAX accepts

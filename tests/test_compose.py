@@ -85,3 +85,26 @@ def test_checkpointed_gradient_equals_plain(kin, wall):
     for a, b in zip(g0, g1):
         np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-10, atol=1e-16)
     assert np.all(np.isfinite(np.asarray(g0[1]))) and float(jnp.abs(g0[0])) > 0
+
+
+def test_kinematics_state_their_step_output_shapes():
+    # the rollout's carry takes them from Kinematics.output_shapes instead of tracing the
+    # step a second time: they must be the step's, for every kinematics and contact layout
+    from bpm_jax._step import _model, make_grid
+    from bpm_jax.kinematics import Angles, Exact
+
+    dt = jnp.float64
+    cases = (bpm.Params(segments=(1.0, 1.0), clearance=1e-2),
+             bpm.Params(segments=(1.0, 1.0, 1.0), clearance=(1e-2, 5e-3), tilt_limit=0.02),
+             bpm.Params(segments=(1.0, 1.0), clearance=0.0))
+    for p in cases:
+        grid = make_grid(p.segments, 10, gauge=p.has_tilt_limit)
+        model = _model(p, grid, dt)
+        for kin in (Angles(), Exact("high_side")):
+            start = kin.prepare(jnp.zeros(2), 0.1, None, 0.3, dt)
+            state = kin.init(p, grid, start, dt)
+            ref = jax.eval_shape(lambda: kin.step(p, model, state, jnp.zeros(2, dt), False)[1])
+            got = kin.output_shapes(p, grid, dt)
+            assert type(got) is type(ref)
+            for name, a, b in zip(ref._fields, got, ref):
+                assert (a.shape, a.dtype) == (b.shape, b.dtype), (kin, name)
