@@ -434,12 +434,14 @@ def sweep_grid(B, dtype):
     return jnp.asarray(0.2 + 0.6 * u, dtype), jnp.asarray(5e-3 + 1.5e-2 * v, dtype)
 
 
-def sweep_fn(length, spu, c=BENCHMARK, ideal=False):
+def sweep_fn(length, spu, c=BENCHMARK, ideal=False, observer=None):
+    """vmap over (ηΠ, R̃*) of the hole directions (with `observer`, e.g. `FinalState`,
+    what it records of them)."""
     p0, rss = c.params(), c.rss()
 
     def one(eta, clr):
         p = p0.replace(eta_pi=eta, clearance=0.0 * clr if ideal else clr)
-        return bpm.simulate(p, rss, length, spu).hole_direction
+        return bpm.simulate(p, rss, length, spu, observer=observer).hole_direction
 
     return jax.vmap(one)
 

@@ -82,7 +82,7 @@ def child(dtype_name: str, cases: list[int], quick: bool, platform: str) -> dict
     import bpm_jax as bpm
 
     from ._npmodel import BENCHMARK
-    from .cases import sweep_grid
+    from .cases import sweep_fn, sweep_grid
 
     dtype = jnp.float32 if dtype_name == "float32" else jnp.float64
     device, note = _device(platform)
@@ -90,10 +90,7 @@ def child(dtype_name: str, cases: list[int], quick: bool, platform: str) -> dict
     n = int(round(L * spu))
     p0, rss = BENCHMARK.params(dtype), BENCHMARK.rss(dtype)
 
-    def one(e, r):
-        return bpm.simulate(p0.replace(eta_pi=e, clearance=r), rss, L, spu, observer=bpm.FinalState()).hole_direction
-
-    batched = jax.jit(jax.vmap(one))
+    batched = jax.jit(sweep_fn(L, spu, observer=bpm.FinalState()))  # the CPU batched case's, at one state
     rows, checks = [], []
     for B in cases:
         eta, clr = sweep_grid(B, dtype)
