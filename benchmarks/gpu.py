@@ -50,6 +50,7 @@ def parse(argv=None):
     ap.add_argument("--out", default=str(HERE), help="folder for results_gpu.md and .json (default: benchmarks/)")
     ap.add_argument("--cases", default=None, help="comma-separated numbers of cases (default: 1e4,1e5,1e6 on a GPU)")
     ap.add_argument("--platform", default="auto", choices=("auto", "gpu", "cpu"))
+    ap.add_argument("--dtypes", default="float32,float64", help="comma-separated dtypes to run (default: both)")
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)  # float32 | float64: one dtype, JSON out
     return ap.parse_args(argv)
 
@@ -157,7 +158,11 @@ def main(argv=None) -> int:
     results, failed = [], False
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(REPO)] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
-    for dt in ("float32", "float64"):
+    dtypes = [d.strip() for d in args.dtypes.split(",") if d.strip()]
+    bad = sorted(set(dtypes) - {"float32", "float64"})
+    if bad or not dtypes:
+        raise SystemExit(f"--dtypes takes float32 and/or float64, got {args.dtypes!r}")
+    for dt in dtypes:
         cmd = [sys.executable, "-m", "benchmarks.gpu", "--child", dt, "--platform", args.platform]
         if args.quick:
             cmd.append("--quick")

@@ -98,6 +98,8 @@ CHILD = PRELUDE + textwrap.dedent("""
 # the opt-in persistent cache (docs/benchmarks): `simulate`'s first call in a process
 # whose cache folder another process has filled (run once to fill it, then measured)
 WARM = "simulate, warm persistent cache"
+#: name of the last table (the compiled rollout's run time under both emitters) for ``--only``
+RUNTIME_NAME = "rollout run time"
 
 
 #: XLA_FLAGS of the comparison runs: XLA's default (MLIR) fusion emitters
@@ -205,7 +207,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python3 -m benchmarks.latency", description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent),
                     help="folder for results_latency.md and .json (default: benchmarks/)")
-    ap.add_argument("--only", nargs="*", default=None, help="case names (substrings) to run")
+    ap.add_argument("--only", nargs="*", default=None,
+                    help=f"case names (substrings) to run; {RUNTIME_NAME!r} selects the run-time table")
     args = ap.parse_args(argv)
     names = [n for n in CASES if args.only is None or any(s in n for s in args.only)]
     load_start = _load()
@@ -220,7 +223,7 @@ def main(argv=None) -> int:
             rows.append(run_case(WARM, CASES["simulate"], cache))
             rows[-1]["target_s"] = None
         print(json.dumps(rows[-1]), flush=True)
-    runtime = run_runtime()
+    runtime = run_runtime() if args.only is None or any(s in RUNTIME_NAME for s in args.only) else []
     print(json.dumps(runtime), flush=True)
     import jax
 
@@ -234,9 +237,9 @@ def main(argv=None) -> int:
         "Each call in a fresh process, the import excluded; the second call uses new parameter values and the "
         "same shapes. Compare rows of one run only (the yardstick is the machine's first call of a tiny jitted "
         "scan). The last column is the same first call with "
-        f"`XLA_FLAGS={DEFAULT_EMITTERS}` (XLA's default fusion emitters), run right after it.", "", table(rows), "",
-        "Run time of the compiled rollout under both emitters, interleaved in one process (best of 6; the "
-        "ratio is classic / default):", "", runtime_table(runtime), ""])
+        f"`XLA_FLAGS={DEFAULT_EMITTERS}` (XLA's default fusion emitters), run right after it.", "", table(rows), ""]
+        + (["Run time of the compiled rollout under both emitters, interleaved in one process (best of 6; the "
+            "ratio is classic / default):", "", runtime_table(runtime), ""] if runtime else []))
     print(md)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

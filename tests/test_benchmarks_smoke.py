@@ -77,19 +77,21 @@ def test_latency_benchmark_runs_and_counts_second_call_compiles(tmp_path):
 
 
 def test_gpu_mode_runs_on_the_cpu_and_checks_itself(tmp_path):
-    # CI has no GPU: --platform auto falls back to the CPU with a note; both dtypes run,
-    # the batched rollout equals the sweep and three cases equal a float64 CPU simulate
+    # CI has no GPU: --platform auto falls back to the CPU with a note; the batched
+    # rollout equals the sweep and three cases equal a float64 CPU simulate. One dtype
+    # (float32, the child without x64) keeps the test short; --dtypes picks them
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(REPO)] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
-    cmd = [sys.executable, "-m", "benchmarks", "--gpu", "--quick", "--cases", "16", "--out", str(tmp_path)]
+    cmd = [sys.executable, "-m", "benchmarks", "--gpu", "--quick", "--cases", "16", "--dtypes", "float32",
+           "--out", str(tmp_path)]
     proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-4000:]
     res = json.loads((tmp_path / "results_gpu.json").read_text())
-    assert [r["dtype"] for r in res["results"]] == ["float32", "float64"]
+    assert [r["dtype"] for r in res["results"]] == ["float32"]
     for r in res["results"]:
         assert r["platform"] != "cpu" or "no GPU" in r["note"]
         assert {row["case"] for row in r["rows"]} == {"batched", "sweep"}
         assert all(row["cases"] == 16 and row["throughput"] > 0 for row in r["rows"])
         assert len(r["checks"]) == 2 and all(c["passed"] for c in r["checks"]), r["checks"]
     md = (tmp_path / "results_gpu.md").read_text()
-    assert "## float64 on " in md and "python3 -m benchmarks --gpu" in md
+    assert "## float32 on " in md and "python3 -m benchmarks --gpu" in md

@@ -104,18 +104,22 @@ def test_one_solver_tangent_is_the_finite_difference_for_every_wall():
     dq = jnp.asarray(rng.normal(size=(m, 2)))
     eps = 1e-6
 
-    # one compiled program per wall type (the wall is an argument): value, tangent and
+    # one compiled program per wall type (the wall is an argument): value, tangents and
     # the central differences of the offsets and of the wall geometry (clearances /
-    # axes / μ, by the same rule), all in one call
+    # axes / μ, by the same rule), all in one call, the solves batched (two solver
+    # instances in the program, not six: the compile is most of this test's time)
     @jax.jit
     def check(wall):
-        f = lambda x: solve(wall, x, Cb, jnp.zeros_like(x), 4, 12)
-        F, dF = jax.jvp(f, (q,), (dq,))
-        fd = (f(q + eps * dq) - f(q - eps * dq)) / (2 * eps)
         dwall = jax.tree_util.tree_map(lambda x: 0.1 * jnp.ones_like(x), wall)
-        g = lambda t: solve(jax.tree_util.tree_map(lambda w, d: w + t * d, wall, dwall), q, Cb, jnp.zeros_like(q), 4, 12)
-        _, dG = jax.jvp(g, (jnp.zeros(()),), (jnp.ones(()),))
-        fdg = (g(jnp.asarray(eps)) - g(jnp.asarray(-eps))) / (2 * eps)
+        h = lambda x, t: solve(jax.tree_util.tree_map(lambda w, d: w + t * d, wall, dwall), x, Cb,
+                               jnp.zeros_like(x), 2, 10)
+        t0 = jnp.zeros(())
+        tangents = (jnp.stack([dq, jnp.zeros_like(dq)]), jnp.array([0.0, 1.0]))
+        F, (dF, dG) = jax.vmap(lambda tq, tt: jax.jvp(h, (q, t0), (tq, tt)), out_axes=(None, 0))(*tangents)
+        xs = jnp.stack([q + eps * dq, q - eps * dq, q, q])
+        ts = jnp.array([0.0, 0.0, eps, -eps])
+        Fs = jax.vmap(h)(xs, ts)
+        fd, fdg = (Fs[0] - Fs[1]) / (2 * eps), (Fs[2] - Fs[3]) / (2 * eps)
         return jnp.max(residual(wall, q, Cb, F)), dF, fd, dG, fdg
 
     for name, wall in walls.items():
