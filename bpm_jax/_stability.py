@@ -1056,9 +1056,10 @@ def onset_curve(params: Params, parameter: str, values: ArrayLike, *, contact: C
     order = _check_int("order", order, 4)
     with jax.enable_x64(True):
         rss_a = None if rss is None else jnp.asarray(rss, dtype=float)
-        # every leaf batched (the varied one with `values`), padded to a power of two:
-        # one compile serves every parameter and nearby numbers of values
-        size = max(8, 1 << int(np.ceil(np.log2(vals.size))))
+        # every leaf batched (the varied one with `values`), padded to a power of two
+        # (at least 4): one compile serves every parameter and nearby numbers of values;
+        # each padded case costs a whole search (about 0.3 s on one core)
+        size = max(4, 1 << int(np.ceil(np.log2(vals.size))))
         padded = np.concatenate([vals, np.full(size - vals.size, vals[-1])])
         batch = _batched(params, parameter, jnp.asarray(padded))
         h = _onset_curve_jit(batch, rss_a, jnp.asarray(inclination, float), jnp.asarray(eta_pi_range, float),

@@ -179,14 +179,18 @@ def test_spiraling_scenario_run_and_limit_cycle_sweep(tmp_path):
 
 
 def test_stability_command_writes_onset_curves(tmp_path, capsys):
+    # fewer values than the shipped scenario (13 each): the curves are one padded batch of
+    # searches, so the run time scales with the number of values
     p = _edit(tmp_path, "benchmark_step.toml", "walk_deg = { start = -30.0, stop = 30.0, num = 13 }",
               "walk_deg = [-20.0, 0.0, 20.0]")
+    p.write_text(p.read_text().replace("flip_deg = { start = -30.0, stop = 30.0, num = 13 }",
+                                       "flip_deg = { start = -30.0, stop = 30.0, num = 3 }"))
     assert main(["stability", str(p), "--out", str(tmp_path / "s")]) == 0
     assert "ηΠ*(walk)" in capsys.readouterr().out
     rows = _rows(tmp_path / "s" / "onset_curves.csv")
-    assert [r["parameter"] for r in rows].count("walk") == 3 and [r["parameter"] for r in rows].count("flip") == 13
+    assert [r["parameter"] for r in rows].count("walk") == 3 and [r["parameter"] for r in rows].count("flip") == 3
     sc = load_scenario(p)
-    for r in rows[::4]:
+    for r in rows[::2]:
         q = sc.params.replace(**{r["parameter"]: float(r["value"])})
         assert float(r["eta_pi_critical"]) == pytest.approx(float(bpm.critical_eta_pi(q).eta_pi), rel=1e-9)
         assert r["status"] == "onset"
