@@ -66,6 +66,8 @@ CASES = {
     "simulate, ellipse": ("bpm.simulate(bpm.Params(**{**BHA, 'eta_pi': e, 'clearance_minor': 5e-3, "
                           "'clearance_angle': 0.3}), RSS, 20.0).xi"),
     "simulate, exact kinematics": "bpm.simulate(bpm.Params(**{**BHA, 'eta_pi': e}), RSS, 20.0, kinematics='exact').xi",
+    "vmap of simulate, 16 cases": ("jax.vmap(lambda x: bpm.simulate(bpm.Params(**{**BHA, 'eta_pi': x}), RSS, 20.0)"
+                                   ".hole_inclination)(e * jnp.linspace(0.5, 2.0, 16))"),
     "grad of simulate": ("jax.grad(lambda x: bpm.simulate(bpm.Params(**{**BHA, 'eta_pi': x}), RSS, 20.0)"
                          ".hole_inclination[-1])(e)"),
     "sweep, 16 cases": ("bpm.sweep(bpm.Params(**BHA), RSS, 20.0, grid={'eta_pi': e * jnp.linspace(0.5, 2.0, 16)})"

@@ -6,10 +6,12 @@ stages, the contact solve). XLA:CPU's default MLIR fusion emitters spend longer
 compiling them than its classic emitters (2.4× the XLA compile seconds of the test
 suite), and the compiled programs run no faster (``python -m benchmarks.latency`` measures both side by side). So every
 bpm_jax entry point is jitted with `jit`: a call at the top level (not inside a
-user's `jax.jit`, `grad` or `vmap`) compiles with the option
+user's `jax.jit` or `jax.grad`; a top-level `jax.vmap` or `jax.jacfwd` of it is
+still a top-level program) compiles with the option
 ``xla_cpu_use_fusion_emitters=False``, which only XLA:CPU reads. JAX accepts
-compiler options on top-level programs only, so a call inside the user's own
-transformation is the plain `jax.jit` and compiles as the user's program does.
+compiler options on top-level programs only (not under `jax.grad`, even at the
+top: its linearisation stages the program), so a call inside the user's own `jit`
+or `grad` is the plain `jax.jit` and compiles as the user's program does.
 
 The choice is the user's when they make it: if ``XLA_FLAGS`` names the option
 (e.g. ``XLA_FLAGS=--xla_cpu_use_fusion_emitters=true`` keeps XLA's default, and
@@ -49,12 +51,20 @@ def compiler_options() -> dict[str, Any]:
 
 
 def _top_level() -> bool:
-    """Whether the caller is outside every JAX transformation (where JAX accepts
-    compiler options). JAX has no public test for it; any doubt answers no."""
+    """Whether the program a jit binds here is compiled as a top-level program (where
+    JAX accepts compiler options): outside every transformation, or under `jax.vmap`
+    and forward-mode `jax.jvp` / `jax.jacfwd` only, which re-bind the jit on the
+    trace below them until the top. Anything that stages a program (`jax.jit`,
+    `jax.grad`'s linearisation, `jax.linearize`, `jax.vjp`, `jax.make_jaxpr`) makes
+    it nested. JAX has no public test for it; any doubt answers no."""
     try:
         from jax._src import core
+        from jax._src.interpreters import ad, batching
 
-        return isinstance(core.trace_ctx.trace, core.EvalTrace)
+        t = core.trace_ctx.trace
+        while isinstance(t, (batching.BatchTrace, ad.JVPTrace)) and type(t) is not ad.LinearizeTrace:
+            t = t.parent_trace
+        return isinstance(t, core.EvalTrace)
     except Exception:  # noqa: BLE001 (a JAX without these internals: plain jit)
         return False
 

@@ -68,11 +68,41 @@ def test_library_programs_take_the_fast_compile_option_only_at_the_top_level(mon
         f.lower(x, 3).compile()  # the top-level program is the jit with the option...
         assert f._tuned is not f._plain
         np.testing.assert_array_equal(f(x, 3), jnp.sin(x) * 3)
-        # ...and inside the user's jit, grad and vmap the plain jit is used (JAX refuses
-        # compiler options on nested programs)
+        # ...and inside the user's jit and grad the plain jit is used (JAX refuses
+        # compiler options on nested programs, and under grad even at the top); a
+        # top-level vmap or jvp re-binds the jit at the top, so it keeps the option
         np.testing.assert_allclose(jax.jit(lambda y: f(y, 2))(x), 2 * jnp.sin(x))
         np.testing.assert_allclose(jax.grad(lambda y: f(y, 2).sum())(x), 2 * jnp.cos(x))
         np.testing.assert_allclose(jax.vmap(lambda y: f(y, 2))(x), 2 * jnp.sin(x))
+        np.testing.assert_allclose(jnp.diag(jax.jacfwd(lambda y: f(y, 2))(x)), 2 * jnp.cos(x))
+        np.testing.assert_allclose(jax.vmap(jax.grad(lambda y: f(y, 2)))(x), 2 * jnp.cos(x))
+        seen = {}
+
+        def probe(name):
+            def g(y):
+                seen[name] = _compile._top_level()
+                return y
+            return g
+
+        y0 = jnp.ones(3)
+        probe("eager")(y0)
+        jax.vmap(probe("vmap"))(y0)
+        jax.jvp(probe("jvp"), (y0,), (y0,))
+        jax.jacfwd(probe("jacfwd"))(y0)
+        jax.vmap(jax.vmap(probe("vmap of vmap")))(jnp.ones((2, 3)))
+        jax.jit(probe("jit"))(y0)
+        jax.jit(jax.vmap(probe("jit of vmap")))(y0)
+        jax.vmap(lambda y: jax.jit(probe("vmap of jit"))(y))(y0)
+        jax.grad(lambda y: probe("grad")(y).sum())(y0)
+        jax.vmap(jax.grad(lambda y: probe("vmap of grad")(y).sum()))(jnp.ones((2, 3)))
+        jax.vjp(probe("vjp"), y0)
+        jax.linearize(probe("linearize"), y0)
+        jax.make_jaxpr(probe("make_jaxpr"))(y0)
+        jax.lax.map(probe("lax.map"), y0)
+        assert seen == {"eager": True, "vmap": True, "jvp": True, "jacfwd": True, "vmap of vmap": True,
+                        "jit": False, "jit of vmap": False, "vmap of jit": False, "grad": False,
+                        "vmap of grad": False, "vjp": False, "linearize": False, "make_jaxpr": False,
+                        "lax.map": False}, seen
         assert isinstance(core.trace_ctx.trace, core.EvalTrace)
         # a library entry point at the top level (now with the option) and inside a jit
         # (without) give the same numbers
@@ -83,5 +113,11 @@ def test_library_programs_take_the_fast_compile_option_only_at_the_top_level(mon
         b = jax.jit(lambda e: bpm.simulate(p(e), RSS, L, SPU).hole_direction)(0.2)
         assert _simulate._tuned is not _simulate._plain
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15)
+        # a top-level vmap (with the option) and a jitted one (without) agree too
+        etas = jnp.array([0.2, 0.25])
+        va = jax.vmap(lambda e: bpm.simulate(p(e), RSS, L, SPU).hole_direction)(etas)
+        vb = jax.jit(jax.vmap(lambda e: bpm.simulate(p(e), RSS, L, SPU).hole_direction))(etas)
+        np.testing.assert_allclose(va[0], a, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(va, vb, rtol=1e-12, atol=1e-15)
     finally:
         _compile.compiler_options.cache_clear()
