@@ -62,7 +62,7 @@ def _top_level() -> bool:
         from jax._src.interpreters import ad, batching
 
         t = core.trace_ctx.trace
-        while isinstance(t, (batching.BatchTrace, ad.JVPTrace)) and type(t) is not ad.LinearizeTrace:
+        while isinstance(t, (batching.BatchTrace, ad.JVPTrace)):  # (grad's LinearizeTrace is neither)
             t = t.parent_trace
         return isinstance(t, core.EvalTrace)
     except Exception:  # noqa: BLE001 (a JAX without these internals: plain jit)
