@@ -12,9 +12,10 @@ bounded in the number of cases) and checks the store at the end:
 - a chunk still missing or invalid in the store after all tasks is submitted again,
   for up to `rounds` rounds.
 
-The results equal the single-process sweep's: every chunk is computed by the same
-program on the same cases, whichever worker runs it (with the client's devices; more
-devices shard a chunk, equal to rounding). Dask needs ``pip install
+The results equal the single-process sweep's to the last bits when the workers have
+the client's devices: every chunk is computed by the same program on the same cases,
+whichever worker runs it (a worker with more devices shards its chunks, a different
+program that agrees to rounding). Dask needs ``pip install
 "bpm_jax[cluster]"``; the local sweep needs nothing of it.
 """
 

@@ -47,13 +47,13 @@ def client():
 def _environment():
     import jax
 
-    return os.environ.get("XLA_FLAGS", ""), len(jax.devices()), bool(jax.config.read("jax_enable_x64"))
+    return os.environ.get("XLA_FLAGS", ""), len(jax.devices())
 
 
 def test_two_workers_equal_the_single_process_sweep(client, tmp_path):
     mine = _environment()
     for worker in client.run(_environment).values():
-        assert tuple(worker[:2]) == mine[:2]  # the same XLA flags and devices (x64: per task)
+        assert tuple(worker) == mine  # the same XLA flags and devices
     grid = {"eta_pi": [0.15, 0.25, 0.4], "clearance": [0.0, 5e-3]}
     ref = bpm.sweep(P, RSS, L, SPU, grid=grid, **KW)
     got = bpm.sweep(P, RSS, L, SPU, grid=grid, store=tmp_path / "s", cluster=client, **KW)
